@@ -102,13 +102,14 @@ def bench_scoring(quick: bool) -> list[dict]:
                 sc.score(X)
             batch = (time.perf_counter() - t0) / reps * 1e3
             hreps = 1 if n >= 100 or quick else 2
-            t0 = time.perf_counter()
-            for _ in range(hreps):
-                for i in range(n):
-                    obs = sc.standardize(X[i]) if model.kind == "continuous" else sc.codes(X[i]).reshape(-1, 1)
-                    for h in hmms:
-                        h.score(obs)
-            hl = (time.perf_counter() - t0) / hreps * 1e3
+            with continuous.stock_hmmlearn():      # hmmlearn as installed, as a user would call it
+                t0 = time.perf_counter()
+                for _ in range(hreps):
+                    for i in range(n):
+                        obs = sc.standardize(X[i]) if model.kind == "continuous" else sc.codes(X[i]).reshape(-1, 1)
+                        for h in hmms:
+                            h.score(obs)
+                hl = (time.perf_counter() - t0) / hreps * 1e3
             row = {"model": model.meta.get("name", model.kind), "components": model.n_components, "n": n,
                    "batch_ms": round(batch, 4), "hmmlearn_ms": round(hl, 3), "ratio": round(hl / batch, 1)}
             out.append(row)

@@ -36,6 +36,10 @@ LANE_MAP_VERSION = 1
 REL_OTHER, REL_SAME, REL_LEFT, REL_RIGHT = 0, 1, 2, 3
 
 NGSIM_LANE_WIDTH_M = 3.6576  # 12 ft
+MAX_MAP_M = 1e8              # |coordinate| of a lane map point (a larger one is a unit or parsing error)
+MAX_QUERY_M = 1e15           # query points beyond this are off every map (and off the integer grid)
+MAX_GRID_CELLS = 5_000_000   # grid cells the quads may cover (a bigger index is a degenerate map, not a road)
+CROSSING_TOL_M = 0.05        # bounds that cross each other by less than this are taken as touching
 
 
 class LaneMapError(ValueError):
@@ -78,7 +82,12 @@ def _polyline(name: str, value, lane_id: str) -> np.ndarray:
     if a.shape[0] < 2:
         raise LaneMapError(f"lane {lane_id!r}: {name} needs at least 2 points, got {a.shape[0]}")
     if not np.all(np.isfinite(a)):
-        raise LaneMapError(f"lane {lane_id!r}: {name} has non-finite coordinates")
+        k = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
+        raise LaneMapError(f"lane {lane_id!r}: {name} has non-finite coordinates (point {k}: {a[k].tolist()})")
+    if np.any(np.abs(a) > MAX_MAP_M):
+        k = int(np.flatnonzero(np.any(np.abs(a) > MAX_MAP_M, axis=1))[0])
+        raise LaneMapError(f"lane {lane_id!r}: {name} point {k} {a[k].tolist()} is beyond +-{MAX_MAP_M:g} m "
+                           "(wrong units or a corrupt file?)")
     # drop consecutive duplicates (common in OSM-derived maps)
     keep = np.ones(len(a), bool)
     keep[1:] = np.any(np.abs(np.diff(a, axis=0)) > 1e-9, axis=1)
@@ -110,6 +119,64 @@ def _cross(ax, ay, bx, by):
     return ax * by - ay * bx
 
 
+def _first_crossing(poly: np.ndarray, tol: float = CROSSING_TOL_M, block: int = 256):
+    """The first pair (i, j) of non-adjacent edges of the closed polygon ``poly`` (n, 2) that properly
+    cross (each edge's ends more than ``tol`` on either side of the other), else None."""
+    a = poly
+    b = np.roll(poly, -1, axis=0)
+    e = b - a
+    ln = np.maximum(np.hypot(e[:, 0], e[:, 1]), 1e-12)
+    n = len(a)
+    for start in range(0, n, block):
+        i = np.arange(start, min(n, start + block))[:, None]
+        j = np.arange(n)[None, :]
+
+        def side(k, pt):   # signed distance of points pt (from edges j) to edge k
+            return _cross(e[k, 0], e[k, 1], pt[..., 0] - a[k, 0], pt[..., 1] - a[k, 1]) / ln[k]
+
+        d1 = side(i, a[j])
+        d2 = side(i, b[j])
+        d3 = side(j, a[i])
+        d4 = side(j, b[i])
+        proper = (((d1 > tol) & (d2 < -tol)) | ((d1 < -tol) & (d2 > tol))) & \
+                 (((d3 > tol) & (d4 < -tol)) | ((d3 < -tol) & (d4 > tol)))
+        gap = np.abs(i - j)
+        proper &= (j > i) & (gap > 1) & (gap < n - 1)
+        hit = np.argwhere(proper)
+        if hit.size:
+            return int(i[hit[0, 0], 0]), int(hit[0, 1])
+    return None
+
+
+def _check_lane_outline(lane_id: str, left: np.ndarray, right: np.ndarray) -> None:
+    """Degenerate lane geometry that the quads would silently turn into wrong answers."""
+    dl, dr = left[-1] - left[0], right[-1] - right[0]
+    nl, nr = np.hypot(*dl), np.hypot(*dr)
+    if nl > 1e-6 and nr > 1e-6 and float(dl @ dr) < -0.5 * nl * nr:
+        raise LaneMapError(f"lane {lane_id!r}: its left and right bounds run in opposite directions (one of them "
+                           "is reversed)")
+    for name, b in (("left", left), ("right", right)):
+        seg = np.diff(b, axis=0)
+        slen = np.hypot(seg[:, 0], seg[:, 1])
+        use = np.flatnonzero(slen > 0.1)              # tiny segments are noise, their direction means nothing
+        if use.size > 1:
+            u = seg[use] / slen[use, None]
+            turn = np.einsum("ij,ij->i", u[:-1], u[1:])
+            if np.any(turn < math.cos(math.radians(150))):
+                k = int(use[1:][np.argmax(turn < math.cos(math.radians(150)))])
+                raise LaneMapError(f"lane {lane_id!r}: its {name} bound folds back on itself at point {k} "
+                                   f"{b[k].tolist()}")
+    outline = np.concatenate([left, right[::-1]])
+    hit = _first_crossing(outline)
+    if hit is not None:
+        nl_pts = len(left)
+        def where(k):
+            return f"left bound segment {k}" if k < nl_pts - 1 else (
+                f"right bound segment {len(outline) - 2 - k}" if nl_pts - 1 < k < len(outline) - 1 else "its end")
+        raise LaneMapError(f"lane {lane_id!r}: the lane outline intersects itself ({where(hit[0])} crosses "
+                           f"{where(hit[1])}): bounds crossing each other or a bound folding back")
+
+
 class LaneMap:
     """Lanes plus a grid index of their quads; see the module docstring for the queries."""
 
@@ -130,10 +197,13 @@ class LaneMap:
             lid = str(lane.lane_id)
             left = _polyline("left bound", lane.left, lid)
             right = _polyline("right bound", lane.right, lid)
+            _check_lane_outline(lid, left, right)
             for ref_name in ("left_neighbour", "right_neighbour"):
                 ref = getattr(lane, ref_name)
                 if ref is not None and str(ref) not in self.index:
                     raise LaneMapError(f"lane {lid!r}: {ref_name} {ref!r} is not a lane of the map")
+                if ref is not None and str(ref) == lid:
+                    raise LaneMapError(f"lane {lid!r}: {ref_name} is the lane itself")
             for ref in list(lane.successors) + list(lane.predecessors):
                 if str(ref) not in self.index:
                     raise LaneMapError(f"lane {lid!r}: successor/predecessor {ref!r} is not a lane of the map")
@@ -163,6 +233,8 @@ class LaneMap:
                 raise LaneMapError(f"lane {lane.lane_id!r}: the left bound lies to the right of the driving "
                                    "direction (bounds swapped or polyline reversed)")
             cum = np.r_[0.0, np.cumsum(clen)]
+            if not np.any(clen >= 1e-6):
+                raise LaneMapError(f"lane {lane.lane_id!r}: zero length (its centre line is shorter than 1 um)")
             for i in range(len(left) - 1):
                 if clen[i] < 1e-6:
                     continue
@@ -195,6 +267,12 @@ class LaneMap:
         ij_lo = np.floor((lo - self._origin) / cell).astype(np.int64)
         ij_hi = np.floor((hi - self._origin) / cell).astype(np.int64)
         self._shape = (int(ij_hi[:, 0].max()) + 1, int(ij_hi[:, 1].max()) + 1)
+        per_quad = (ij_hi - ij_lo + 1).prod(axis=1)
+        if per_quad.sum() > MAX_GRID_CELLS:
+            q = int(np.argmax(per_quad))
+            raise LaneMapError(f"lane {self.lanes[self.q_lane[q]].lane_id!r}: a segment spans {int(per_quad[q])} "
+                               f"grid cells of {cell:g} m (the whole map {int(per_quad.sum())}, at most "
+                               f"{MAX_GRID_CELLS}); split long diagonal segments into shorter ones")
         cells: dict[int, list[int]] = {}
         for q in range(len(pts)):
             for ix in range(ij_lo[q, 0], ij_hi[q, 0] + 1):
@@ -269,7 +347,10 @@ class LaneMap:
         out = Location(lane, nan.copy(), nan.copy(), nan.copy(), nan.copy())
         if n == 0:
             return out
-        finite = np.isfinite(x) & np.isfinite(y)
+        # points beyond MAX_QUERY_M are off any map (and would overflow the integer grid index)
+        finite = np.isfinite(x) & np.isfinite(y) & (np.abs(x) < MAX_QUERY_M) & (np.abs(y) < MAX_QUERY_M)
+        x = np.where(finite, x, np.nan)
+        y = np.where(finite, y, np.nan)
         ix = np.floor((np.where(finite, x, 0.0) - self._origin[0]) / self._cell).astype(np.int64)
         iy = np.floor((np.where(finite, y, 0.0) - self._origin[1]) / self._cell).astype(np.int64)
         inside_grid = finite & (ix >= 0) & (iy >= 0) & (ix < self._shape[0]) & (iy < self._shape[1])
@@ -283,11 +364,12 @@ class LaneMap:
         q = np.where(valid, cand, 0)
         px = x[:, None]
         py = y[:, None]
-        # signed distances to the four edges (positive inside)
+        # signed distances to the four edges (positive inside; NaN for the points off the grid)
         dist = []
-        for a, e, norm in self._edges:
-            c = _cross(e[q, 0], e[q, 1], px - a[q, 0], py - a[q, 1]) / norm[q]
-            dist.append(c)
+        with np.errstate(invalid="ignore"):
+            for a, e, norm in self._edges:
+                c = _cross(e[q, 0], e[q, 1], px - a[q, 0], py - a[q, 1]) / norm[q]
+                dist.append(c)
         d_right, d_end, d_left, d_start = dist
         outside = np.maximum.reduce([np.maximum(-d, 0.0) for d in dist])
         outside = np.where(valid, outside, np.inf)
@@ -409,6 +491,8 @@ class LaneMap:
             d = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
         except (yaml.YAMLError, json.JSONDecodeError) as exc:
             raise LaneMapError(f"{path}: not valid YAML/JSON ({exc})") from None
+        except RecursionError:
+            raise LaneMapError(f"{path}: not valid YAML/JSON (nested too deeply)") from None
         return cls.from_dict(d, source=str(path))
 
     def digest(self) -> str:

@@ -5,8 +5,12 @@ small fixed-size history per tracked vehicle in numpy arrays (no per-vehicle obj
 the same rule as the offline pipeline (windows.py), so a replayed recording gives the offline
 windows:
 
-1. validate the message (stamp, size) and every vehicle (id, finite values, sizes, speed);
-   rejected vehicles are counted by reason and answered with STATUS_INVALID_INPUT;
+1. validate the message (stamp) and every vehicle (id, finite values, sizes, speed, and any
+   problem the message conversion found, `Batch.reasons`); rejected vehicles are counted by
+   reason and answered with STATUS_INVALID_INPUT. A message with more valid vehicles than
+   `max_vehicles` is not rejected whole: the vehicles already tracked come first, then new ones
+   in message order, up to `max_vehicles`; the others are answered with STATUS_INVALID_INPUT
+   (reason "beyond max_vehicles ..."), so the cost of one cycle stays bounded;
 2. append each accepted observation to its vehicle's raw history; the smoothed state is the mean
    of its observations in (t - smooth_s, t];
 3. compute the feature rows of all accepted vehicles at once (features.compute_rows: surrounding
@@ -20,7 +24,9 @@ windows:
 5. vehicles unseen for longer than `stale_s` (by stamps) are dropped.
 
 Time comes only from the stamps given to `update`. Stamps that go backwards by less than
-`reset_backward_s`, repeat, or are zero are rejected; a jump of more than `reset_backward_s`
+`reset_backward_s`, are zero, negative or not finite are rejected (the whole message); a message
+repeating the previous stamp is accepted, but a vehicle already observed at that stamp is rejected
+as a duplicate observation; a jump of more than `reset_backward_s`
 backwards or `max_forward_jump_s` forwards is rejected too, unless `confirm_jump_messages`
 consecutive messages agree on the new time, which then resets all windows (a looped or restarted
 recording).
@@ -58,7 +64,7 @@ class OnlineConfig:
     time_tolerance_s: float = 0.01
     row_spacing_s: float = 0.05
     hysteresis: float = 0.0
-    log_prior: list | None = None           # overrides the model's class log-priors
+    log_prior: list | None = None           # added to the decision's class log-odds (None = as trained)
     max_vehicles: int = 2000
     max_abs_coordinate_m: float = 1e7
     max_speed_mps: float = 90.0
@@ -121,11 +127,16 @@ class Batch:
     speed: np.ndarray        # NaN = unknown (derived from successive positions)
     length: np.ndarray
     width: np.ndarray
+    # per vehicle: a problem the conversion from the message found ("" = none), e.g. a twist
+    # whose speed is NaN (which must not pass as "speed unknown") or an orientation quaternion
+    # that is not normalised; None = no such problems
+    reasons: list | None = None
 
     @staticmethod
-    def of(ids, x, y, heading, speed, length, width) -> "Batch":
+    def of(ids, x, y, heading, speed, length, width, reasons=None) -> "Batch":
         f = lambda a: np.asarray(a, dtype=np.float64).reshape(-1)  # noqa: E731
-        return Batch(list(ids), f(x), f(y), f(heading), f(speed), f(length), f(width))
+        return Batch(list(ids), f(x), f(y), f(heading), f(speed), f(length), f(width),
+                     None if reasons is None else list(reasons))
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -148,6 +159,8 @@ class Answer:
     accepted: bool = True
     message_reason: str = ""
     rejected: Counter = field(default_factory=Counter)
+    message_cause: str = ""          # a fixed key for message_reason (counting, logging once per cause)
+    notices: Counter = field(default_factory=Counter)   # events that are not rejections (history restarts)
 
 
 class VehicleTable:
@@ -219,13 +232,17 @@ class VehicleTable:
 
 class OnlinePredictor:
     def __init__(self, model: IntentionModel, lane_map: LaneMap, config: OnlineConfig | None = None):
-        self.model = model
         self.lane_map = lane_map
         self.cfg = (config or OnlineConfig()).validate(model)
+        self.model = model
+        # class log-prior shift: p(c) <- p(c) exp(s_c) / sum; works the same for every decision
+        # (bayes: a change of the priors; logistic: a shift of the intercepts)
+        self._prior_weight = None
+        if self.cfg.log_prior is not None and any(float(v) != 0.0 for v in self.cfg.log_prior):
+            s = np.asarray(self.cfg.log_prior, dtype=np.float64)
+            self._prior_weight = np.exp(s - s.max())
         self.region = RegionParams(**(self.cfg.region or model.meta.get("settings", {}).get("region") or {}))
         self.scorer = Scorer(model)
-        if self.cfg.log_prior is not None:
-            model.log_prior = np.asarray(self.cfg.log_prior, dtype=np.float64)
         from .features import columns
         self.n_feat = len(columns(model.feature_set))
         span = (self.cfg.window_steps - 1) * self.cfg.step_s + self.cfg.step_s
@@ -235,21 +252,24 @@ class OnlinePredictor:
         self._pending_jump: list[float] = []
         self.counters = Counter()
         self.rejections = Counter()
+        self._notices = Counter()
+        self.over_limit_reason = f"beyond max_vehicles = {self.cfg.max_vehicles} vehicles in one message"
 
     # ------------------------------------------------------------------ public
     def update(self, stamp: float, batch: Batch) -> Answer:
         cfg = self.cfg
+        self._check_batch(batch)
         self.counters["messages"] += 1
+        self._notices = Counter()
         ok, reason = self._check_stamp(stamp)
         if not ok:
             self.rejections[reason] += 1
             return self._reject_message(stamp, batch, reason)
         n = len(batch)
-        if n > cfg.max_vehicles:
-            self.rejections["too many vehicles in one message"] += 1
-            return self._reject_message(stamp, batch, f"{n} vehicles in one message (max_vehicles = {cfg.max_vehicles})")
         self.last_stamp = stamp
         valid, reasons = self._validate(batch)
+        if int(valid.sum()) > cfg.max_vehicles:
+            self._limit(batch, valid, reasons)
         for r in reasons:
             if r:
                 self.rejections[r] += 1
@@ -279,6 +299,10 @@ class OnlinePredictor:
             hl = ~on_map | lm.has_left[np.maximum(lane, 0)] | (fl_ok & lm.has_left[np.maximum(first_lane, 0)])
             hr = ~on_map | lm.has_right[np.maximum(lane, 0)] | (fl_ok & lm.has_right[np.maximum(first_lane, 0)])
             ll, prob, _ = self.scorer.decide_logb(logb_w, present, hl, hr)
+            if self._prior_weight is not None:
+                prob = prob * self._prior_weight[None, :]
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    prob = prob / prob.sum(axis=1, keepdims=True)
             enough = n_obs >= cfg.min_observed_steps
             good = enough & on_map & np.all(np.isfinite(prob), axis=1)
             st_acc = np.where(~on_map, STATUS_OFF_MAP,
@@ -309,7 +333,21 @@ class OnlinePredictor:
                 reason_list.append("")
         self._evict(stamp)
         return Answer(stamp, list(ids), status, reason_list, intention, out_prob, out_ll, obs, interp, lane_ids,
-                      rejected=Counter(r for r in reasons if r))
+                      rejected=Counter(r for r in reasons if r), notices=self._notices)
+
+    def reject(self, stamp: float, batch: Batch, reason: str, cause: str) -> Answer:
+        """Answer a message that the caller refuses as a whole (e.g. in the wrong frame): every vehicle
+        gets STATUS_INVALID_INPUT with ``reason``; counted once under ``cause``."""
+        self.counters["messages"] += 1
+        self.rejections[cause] += 1
+        return self._reject_message(stamp, batch, reason, cause)
+
+    def restart(self) -> None:
+        """Forget every vehicle's history (after an internal error, the state is not trusted)."""
+        self.table.reset()
+        self._pending_jump.clear()
+        self.last_stamp = -np.inf
+        self.counters["restarts"] += 1
 
     def set_lane_map(self, lane_map: LaneMap) -> None:
         """Use another lane map from now on; every window restarts (lane ids change meaning)."""
@@ -324,10 +362,13 @@ class OnlinePredictor:
     # ------------------------------------------------------------------ stamps
     def _check_stamp(self, stamp: float) -> tuple[bool, str]:
         cfg = self.cfg
-        if not (isinstance(stamp, (int, float)) and math.isfinite(stamp)):
+        if not (isinstance(stamp, (int, float, np.floating, np.integer)) and not isinstance(stamp, bool)
+                and math.isfinite(stamp)):
             return False, "non-finite stamp"
-        if stamp <= 0:
+        if stamp == 0:
             return False, "stamp of zero (unset header stamp)"
+        if stamp < 0:
+            return False, "negative stamp"
         last = self.last_stamp
         if not math.isfinite(last):
             return True, ""
@@ -351,14 +392,36 @@ class OnlinePredictor:
             return False, "stamp older than the previous message (out of order)"
         return True, ""
 
-    def _reject_message(self, stamp, batch: Batch, reason: str) -> Answer:
+    def _reject_message(self, stamp, batch: Batch, reason: str, cause: str | None = None) -> Answer:
         n = len(batch)
         return Answer(stamp, list(batch.ids), np.full(n, STATUS_INVALID_INPUT), [reason] * n,
                       np.full(n, UNKNOWN), np.full((n, 3), np.nan), np.full((n, 3), np.nan),
                       np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), [""] * n,
-                      accepted=False, message_reason=reason, rejected=Counter({reason: n}))
+                      accepted=False, message_reason=reason, rejected=Counter({reason: n}),
+                      message_cause=cause or reason)
 
     # ------------------------------------------------------------------ validation
+    @staticmethod
+    def _check_batch(b: Batch) -> None:
+        """A Batch whose arrays disagree in length is a programming error of the caller."""
+        n = len(b.ids)
+        for name in ("x", "y", "heading", "speed", "length", "width"):
+            a = getattr(b, name)
+            if np.ndim(a) != 1 or len(a) != n:
+                raise ValueError(f"Batch.{name} has shape {np.shape(a)}, expected ({n},)")
+        if b.reasons is not None and len(b.reasons) != n:
+            raise ValueError(f"Batch.reasons has {len(b.reasons)} entries, expected {n}")
+
+    def _limit(self, b: Batch, valid: np.ndarray, reasons: list) -> None:
+        """Keep at most max_vehicles valid vehicles: tracked ones first, then new ones, each in message
+        order; the others are rejected (their cost would make every later answer late)."""
+        idx = np.flatnonzero(valid)
+        known = np.fromiter((b.ids[i] in self.table.slot for i in idx), dtype=bool, count=idx.size)
+        order = np.r_[idx[known], idx[~known]]
+        for i in order[self.cfg.max_vehicles:]:
+            valid[i] = False
+            reasons[i] = self.over_limit_reason
+
     def _validate(self, b: Batch) -> tuple[np.ndarray, list]:
         cfg = self.cfg
         n = len(b)
@@ -372,11 +435,16 @@ class OnlinePredictor:
             bad_size = ~(np.isfinite(b.length) & np.isfinite(b.width)) | (b.length <= 0) | (b.width <= 0) | \
                 (b.length > cfg.max_dimension_m) | (b.width > cfg.max_dimension_m)
         seen = set()
+        pre = b.reasons
         for i, vid in enumerate(b.ids):
-            if not isinstance(vid, str) or vid == "":
+            if not isinstance(vid, str):
+                reasons[i] = "vehicle id is not a string"
+            elif vid == "":
                 reasons[i] = "empty vehicle id"
             elif vid in seen:
                 reasons[i] = "vehicle id repeated in one message"
+            elif pre is not None and pre[i]:
+                reasons[i] = str(pre[i])
             elif bad_pos[i]:
                 reasons[i] = "non-finite or out-of-range position"
             elif bad_head[i]:
@@ -419,6 +487,7 @@ class OnlinePredictor:
         restart = jump | gap
         if jump.any():
             self.rejections["position jump (history restarted)"] += int(jump.sum())
+            self._notices["position jump (history restarted)"] += int(jump.sum())
         if restart.any():
             T.clear(slots[restart])
             has_prev &= ~restart

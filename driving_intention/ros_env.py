@@ -56,3 +56,32 @@ def check(env: dict | None = None) -> str | None:
     if "ROS_DOMAIN_ID" not in env:
         return "ROS_DOMAIN_ID is not set: runs on this machine would share domain 0"
     return None
+
+
+def shell_exports(domain_id: int | None = None) -> str:
+    """``export`` lines of `ros_environment` for shell harnesses: ``eval "$(python3 -m driving_intention.ros_env)"``."""
+    import shlex
+    env = ros_environment(domain_id)
+    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "DRIVING_INTENTION_REQUIRE_LOOPBACK")
+    return "\n".join([f"export {k}={shlex.quote(env[k])}" for k in keys] + ["unset ROS_STATIC_PEERS"])
+
+
+def main(argv=None) -> int:
+    """``python3 -m driving_intention.ros_env [--domain-id N]`` prints the export lines (no ROS needed);
+    ``--check`` says whether the current environment is loopback-only (exit 1 if not)."""
+    import argparse
+    import sys
+    p = argparse.ArgumentParser(prog="python3 -m driving_intention.ros_env", description=__doc__.split("\n\n")[0])
+    p.add_argument("--domain-id", type=int, default=None)
+    p.add_argument("--check", action="store_true", help="check the current environment instead")
+    a = p.parse_args(argv)
+    if a.check:
+        problem = check()
+        print(problem or "loopback-only ROS environment", file=sys.stderr if problem else sys.stdout)
+        return 1 if problem else 0
+    print(shell_exports(a.domain_id))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -6,7 +6,9 @@
 * a rosbag2 folder (metadata.yaml; mcap or sqlite3)         -> datasets/rosbag.py
 
 `load_folder` reads every file of the recognised kind. A file that cannot be read is reported
-(logged, and listed in `LoadResult.errors`) and skipped, unless ``strict=True``, which raises.
+(logged, and listed in `LoadResult.errors`, naming the file and the place) and skipped, unless
+``strict=True``, which raises. The same holds for the scenes of a bag (datasets/rosbag.py): a scene
+that cannot be rebuilt is reported and skipped; a bag that cannot be opened at all is an error.
 """
 from __future__ import annotations
 
@@ -69,8 +71,9 @@ def load_folder(folder: str | Path, strict: bool = False, limit: int | None = No
         return LoadResult(kind, [sumo.read_folder(folder)])
     if kind == "rosbag":
         from . import rosbag
-        scenes = rosbag.read_bag(folder, progress=progress).scenes
-        return LoadResult(kind, scenes if limit is None else scenes[:limit])
+        contents = rosbag.read_bag(folder, progress=progress, strict=strict)
+        scenes = contents.scenes
+        return LoadResult(kind, scenes if limit is None else scenes[:limit], list(contents.errors))
     if kind == "commonroad":
         files = [p for p in sorted(folder.glob("*.xml")) if commonroad.is_commonroad_file(p)]
         reader = commonroad.read_scene
@@ -87,11 +90,12 @@ def load_folder(folder: str | Path, strict: bool = False, limit: int | None = No
     for path in it:
         try:
             result.scenes.append(reader(path))
-        except ValueError as exc:
+        except Exception as exc:  # noqa: BLE001 - one bad file must not end the whole folder
+            text = str(exc) if isinstance(exc, ValueError) else f"{path}: {type(exc).__name__}: {exc}"
             if strict:
-                raise DatasetError(str(exc)) from None
-            log.warning("skipped %s", exc)
-            result.errors.append(str(exc))
+                raise DatasetError(text) from None
+            log.warning("skipped %s", text)
+            result.errors.append(text)
     if not result.scenes:
         raise DatasetError(f"{folder}: no readable {kind} files" + (f" ({len(result.errors)} failed)" if result.errors else ""))
     return result

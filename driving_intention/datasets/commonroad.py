@@ -42,9 +42,12 @@ def _float(el, path, what):
     if el is None or el.text is None:
         raise CommonRoadError(f"{path}: {what} is missing")
     try:
-        return float(el.text)
+        v = float(el.text)
     except ValueError:
         raise CommonRoadError(f"{path}: {what} is not a number: {el.text!r}") from None
+    if not np.isfinite(v):
+        raise CommonRoadError(f"{path}: {what} is not a finite number: {el.text!r}")
+    return v
 
 
 def _points(bound, path, what):
@@ -123,8 +126,8 @@ def read_scene(path: str | Path) -> Scene:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
         raise CommonRoadError(f"{path}: malformed XML ({exc})") from None
-    except OSError as exc:
-        raise CommonRoadError(f"{path}: cannot read ({exc})") from None
+    except (OSError, LookupError, UnicodeError) as exc:
+        raise CommonRoadError(f"{path}: cannot read ({type(exc).__name__}: {exc})") from None
     if root.tag != "commonRoad":
         raise CommonRoadError(f"{path}: root element is <{root.tag}>, not <commonRoad>")
     version = root.get("commonRoadVersion")

@@ -12,6 +12,7 @@ subset of traffic is present, so these scenes carry no surrounding vehicles.
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import numpy as np
@@ -62,15 +63,23 @@ def read_vehicle(path: str | Path, lane_map: LaneMap | None = None) -> Scene:
                 raise NgsimCsvError(f"{path}: missing column(s) {missing}")
             col = {c: header.index(c) for c in REQUIRED}
             rows = []
-            for lineno, rec in enumerate(reader, start=2):
+            lines = []
+            for rec in reader:
+                lineno = reader.line_num
                 if not rec or all(not c.strip() for c in rec):
                     continue
                 try:
-                    rows.append((rec[col["Vehicle_ID"]].strip(), float(rec[col["Global_Time"]]),
-                                 float(rec[col["local_x(m)"]]), float(rec[col["local_y(m)"]]),
-                                 float(rec[col["v_Vel(m)"]])))
+                    row = (rec[col["Vehicle_ID"]].strip(), float(rec[col["Global_Time"]]),
+                           float(rec[col["local_x(m)"]]), float(rec[col["local_y(m)"]]),
+                           float(rec[col["v_Vel(m)"]]))
                 except (ValueError, IndexError):
                     raise NgsimCsvError(f"{path}: line {lineno}: malformed row {rec[:6]!r}") from None
+                if not all(math.isfinite(v) for v in row[1:]):
+                    raise NgsimCsvError(f"{path}: line {lineno}: non-finite value in {rec[:8]!r}")
+                rows.append(row)
+                lines.append(lineno)
+    except csv.Error as exc:
+        raise NgsimCsvError(f"{path}: line {reader.line_num}: malformed CSV ({exc})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise NgsimCsvError(f"{path}: cannot read ({exc})") from None
     if not rows:
@@ -80,11 +89,14 @@ def read_vehicle(path: str | Path, lane_map: LaneMap | None = None) -> Scene:
         raise NgsimCsvError(f"{path}: expected one vehicle per file, found ids {sorted(ids)[:5]}")
     vid = rows[0][0]
     a = np.array([r[1:] for r in rows], dtype=np.float64)
-    a = a[np.argsort(a[:, 0], kind="stable")]
+    order = np.argsort(a[:, 0], kind="stable")
+    a = a[order]
     t = a[:, 0] / 1000.0
     if np.any(np.diff(t) <= 0):
         k = int(np.argmax(np.diff(t) <= 0))
-        raise NgsimCsvError(f"{path}: Global_Time not strictly increasing near row {k + 2}")
+        l0, l1 = sorted((lines[order[k]], lines[order[k + 1]]))
+        raise NgsimCsvError(f"{path}: Global_Time not strictly increasing: lines {l0} and {l1} have the same "
+                            f"time {a[k, 0]:g}")
     x = a[:, 2]
     y = -a[:, 1]
     heading = heading_from_displacement(t, x, y, lag_s=0.5)

@@ -22,6 +22,14 @@ Two kinds of bags are read:
 
 Times are handled as integer nanoseconds (`stamp_ns`), so large absolute stamps (1.1e9 s) lose no
 precision on the way through a bag.
+
+Damage: a bag that cannot be opened (truncated or corrupt storage file, bad metadata.yaml) is a
+`BagError` naming the bag. Inside a readable bag, ``strict=True`` (the default of `read_bag`, which
+replay relies on) makes every problem an error; ``strict=False`` (what `load_folder` passes unless
+asked to be strict) reports each problem in `BagContents.errors` (and the log) and skips what it
+affects: an undecodable message, a scene whose observations are inconsistent with the ground truth
+or not finite, a vehicle of a foreign bag with such observations, or the rest of the bag after the
+storage turns out to be corrupt part-way.
 """
 from __future__ import annotations
 
@@ -131,6 +139,7 @@ class BagContents:
     observations: int              # vehicle observations in them
     frame_sizes: dict = field(default_factory=dict)   # stamp_ns -> vehicles (TrackedVehicleArray input)
     duplicates: int = 0            # observations dropped as repeats of (vehicle, stamp)
+    errors: list = field(default_factory=list)        # problems skipped over (strict=False)
 
     @property
     def foreign(self) -> bool:
@@ -170,24 +179,45 @@ def parse_lane_map(text: str, source: str) -> LaneMap:
     try:
         d = json.loads(text) if text.lstrip().startswith("{") else yaml.safe_load(text)
         return LaneMap.from_dict(d, source=source)
-    except (LaneMapError, ValueError, yaml.YAMLError) as exc:
-        raise BagError(f"{source}: not a lane map ({exc})") from None
+    except (LaneMapError, ValueError, yaml.YAMLError, RecursionError) as exc:
+        raise BagError(f"{source}: not a lane map ({type(exc).__name__ if isinstance(exc, RecursionError) else exc})") \
+            from None
 
 
 def read_bag(folder: str | Path, lane_map: LaneMap | None = None, topic: str | None = None,
-             progress: bool = False) -> BagContents:
-    """Scenes of a rosbag2 folder (see the module docstring); ``lane_map`` overrides the bag's maps."""
+             progress: bool = False, strict: bool = True) -> BagContents:
+    """Scenes of a rosbag2 folder (see the module docstring); ``lane_map`` overrides the bag's maps.
+
+    ``strict=False``: problems inside the bag are reported in ``errors`` and skipped (module doc)."""
     folder = Path(folder)
     if not is_rosbag_folder(folder):
         raise BagError(f"{folder}: not a rosbag2 folder (no metadata.yaml)")
     reader = _open(folder)
     try:
-        return _read(reader, folder, lane_map, topic, progress)
+        return _read(reader, folder, lane_map, topic, progress, _Problems(folder, strict))
     finally:
-        reader.close()
+        try:
+            reader.close()
+        except Exception:  # noqa: BLE001 - closing a damaged bag must not hide the real error
+            pass
 
 
-def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, progress: bool) -> BagContents:
+class _Problems:
+    """Raise (strict) or record-and-skip (not strict) what is wrong inside a bag."""
+
+    def __init__(self, folder: Path, strict: bool):
+        self.folder, self.strict, self.errors = folder, strict, []
+
+    def __call__(self, text: str) -> None:
+        text = f"{self.folder}: {text}"
+        if self.strict:
+            raise BagError(text)
+        log.warning("skipped: %s", text)
+        self.errors.append(text)
+
+
+def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, progress: bool,
+          problem: _Problems) -> BagContents:
     from rosbags.highlevel import AnyReaderError
 
     conns = list(reader.connections)
@@ -197,12 +227,20 @@ def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, pro
     gt = None
     gt_conns = [c for c in by_topic.get(GROUND_TRUTH_TOPIC, []) if c.msgtype == STRING_TYPE]
     if gt_conns:
-        for _, _, raw in reader.messages(connections=gt_conns):
-            try:
-                gt = json.loads(reader.deserialize(raw, STRING_TYPE).data)
-            except (ValueError, AnyReaderError) as exc:
-                raise BagError(f"{folder}: unreadable ground truth on {GROUND_TRUTH_TOPIC} ({exc})") from None
-            break
+        try:
+            for _, _, raw in reader.messages(connections=gt_conns):
+                try:
+                    gt = json.loads(reader.deserialize(raw, STRING_TYPE).data)
+                except (ValueError, AnyReaderError, RecursionError) as exc:
+                    raise BagError(f"{folder}: unreadable ground truth on {GROUND_TRUTH_TOPIC} ({exc})") from None
+                break
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - damaged storage
+            raise BagError(f"{folder}: storage corrupt, the ground truth on {GROUND_TRUTH_TOPIC} cannot be read "
+                           f"({type(exc).__name__}: {exc})") from None
+        if gt is not None and not isinstance(gt, dict):
+            raise BagError(f"{folder}: the ground truth on {GROUND_TRUTH_TOPIC} is not a JSON object")
         if gt is not None and (gt.get("format") != GROUND_TRUTH_FORMAT or gt.get("version") != GROUND_TRUTH_VERSION):
             raise BagError(f"{folder}: ground truth of format {gt.get('format')!r} version {gt.get('version')!r}; "
                            f"this build reads {GROUND_TRUTH_FORMAT!r} version {GROUND_TRUTH_VERSION}")
@@ -249,54 +287,70 @@ def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, pro
         it = tqdm(it, total=sum(c.msgcount for c in map_conns + in_conns), desc=f"reading {folder.name}",
                   unit="msg", leave=False)
     is_map = {id(c) for c in map_conns}
-    for conn, log_ns, raw in it:
-        if id(conn) in is_map:
+    read = 0
+    last_ns = None
+    try:
+        for conn, log_ns, raw in it:
+            read += 1
+            last_ns = log_ns
+            if id(conn) in is_map:
+                seg = segments[-1]
+                if lane_map is not None:
+                    new_map, new_id = lane_map, lane_map.digest()
+                else:
+                    try:
+                        text = reader.deserialize(raw, STRING_TYPE).data
+                        new_map = parse_lane_map(text, f"{folder}: lane map on {conn.topic}")
+                        new_id = new_map.digest()
+                    except (BagError, AnyReaderError, ValueError) as exc:
+                        problem(f"lane map message on {conn.topic} at {log_ns} ns unusable ({exc}); the scenes "
+                                "recorded on it are skipped")
+                        new_map, new_id = None, f"unusable@{log_ns}"
+                if seg.frames == 0 and not odom_obs[seg.index]:
+                    seg.lane_map, seg.lane_map_id = new_map, new_id
+                else:
+                    segments.append(BagSegment(len(segments), new_map, new_id))
+                    odom_obs[len(segments) - 1] = []
+                continue
             seg = segments[-1]
-            text = reader.deserialize(raw, STRING_TYPE).data
-            if lane_map is not None:
-                new_map, new_id = lane_map, lane_map.digest()
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+            except (AnyReaderError, ValueError, IndexError, struct.error, UnicodeDecodeError) as exc:
+                problem(f"unreadable {conn.msgtype} message on {conn.topic} at {log_ns} ns ({exc})")
+                continue
+            st = msg.header.stamp
+            ns = int(st.sec) * NS + int(st.nanosec)
+            if ns == 0:
+                ns = int(log_ns)       # an unset header stamp: the recording time is the best we have
+            if conn.msgtype == TRACKED_TYPE:
+                frames += 1
+                seg.frames += 1
+                seg.first_ns = ns if seg.first_ns is None else min(seg.first_ns, ns)
+                seg.last_ns = ns if seg.last_ns is None else max(seg.last_ns, ns)
+                frame_sizes[ns] = frame_sizes.get(ns, 0) + len(msg.vehicles)
+                for v in msg.vehicles:
+                    p = v.pose.pose
+                    q = p.orientation
+                    sp = float(v.twist.twist.linear.x) if v.has_twist else float("nan")
+                    seg.obs.setdefault(v.id, []).append(
+                        (ns, p.position.x, p.position.y, yaw_of(q.x, q.y, q.z, q.w), sp, float(v.length),
+                         float(v.width)))
+                    n_obs += 1
             else:
-                new_map = parse_lane_map(text, f"{folder}: lane map on {conn.topic}")
-                new_id = new_map.digest()
-            if seg.frames == 0 and not odom_obs[seg.index]:
-                seg.lane_map, seg.lane_map_id = new_map, new_id
-            else:
-                segments.append(BagSegment(len(segments), new_map, new_id))
-                odom_obs[len(segments) - 1] = []
-            continue
-        seg = segments[-1]
-        try:
-            msg = reader.deserialize(raw, conn.msgtype)
-        except AnyReaderError as exc:
-            raise BagError(f"{folder}: unreadable {conn.msgtype} message on {conn.topic} at {log_ns} ns "
-                           f"({exc})") from None
-        st = msg.header.stamp
-        ns = int(st.sec) * NS + int(st.nanosec)
-        if ns == 0:
-            ns = int(log_ns)       # an unset header stamp: the recording time is the best we have
-        if conn.msgtype == TRACKED_TYPE:
-            frames += 1
-            seg.frames += 1
-            seg.first_ns = ns if seg.first_ns is None else min(seg.first_ns, ns)
-            seg.last_ns = ns if seg.last_ns is None else max(seg.last_ns, ns)
-            frame_sizes[ns] = frame_sizes.get(ns, 0) + len(msg.vehicles)
-            for v in msg.vehicles:
-                p = v.pose.pose
+                p = msg.pose.pose
                 q = p.orientation
-                sp = float(v.twist.twist.linear.x) if v.has_twist else float("nan")
-                seg.obs.setdefault(v.id, []).append(
-                    (ns, p.position.x, p.position.y, yaw_of(q.x, q.y, q.z, q.w), sp, float(v.length), float(v.width)))
-                n_obs += 1
-        else:
-            p = msg.pose.pose
-            q = p.orientation
-            tw = msg.twist.twist.linear
-            sp = math.hypot(tw.x, tw.y) * (1.0 if tw.x >= 0 else -1.0)
-            odom_obs[seg.index].append((ns, msg.child_frame_id, p.position.x, p.position.y,
-                                        yaw_of(q.x, q.y, q.z, q.w), sp, msg.header.frame_id))
+                tw = msg.twist.twist.linear
+                sp = math.hypot(tw.x, tw.y) * (1.0 if tw.x >= 0 else -1.0)
+                odom_obs[seg.index].append((ns, msg.child_frame_id, p.position.x, p.position.y,
+                                            yaw_of(q.x, q.y, q.z, q.w), sp, msg.header.frame_id))
+    except BagError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - storage damaged part-way (a bad chunk, a broken CRC, ...)
+        problem(f"storage corrupt after {read} messages (last at {last_ns} ns): {type(exc).__name__}: {exc}; "
+                "the rest of the bag is not read")
     if input_type == ODOMETRY_TYPE:
         for seg in segments:
-            f, o, d = _group_odometry(seg, odom_obs[seg.index])
+            f, o, d = _group_odometry(seg, odom_obs[seg.index], problem)
             frames += f
             n_obs += o
             dup += d
@@ -306,21 +360,24 @@ def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, pro
     if not segments:
         raise BagError(f"{folder}: no vehicle observations on {input_topic}")
     for s in segments:
-        if s.lane_map is None:
+        if s.lane_map is None and not str(s.lane_map_id).startswith("unusable@"):
             raise BagError(f"{folder}: no lane map for the observations on {input_topic} (the bag has no "
                            f"{LANE_MAP_TOPIC} message before them): give one with --lane-map FILE")
     if gt is not None:
-        scenes, d = _scenes_from_ground_truth(gt, segments, folder)
+        scenes, d = _scenes_from_ground_truth(gt, segments, folder, problem)
     else:
-        scenes, d = _scenes_of_foreign_bag(segments, folder, input_type)
+        scenes, d = _scenes_of_foreign_bag(segments, folder, input_type, problem)
     dup += d
     if dup:
         log.warning("%s: %d repeated (vehicle, stamp) observations dropped", folder, dup)
+    if not scenes:
+        first = f"; first: {problem.errors[0]}" if problem.errors else ""
+        raise BagError(f"{folder}: no readable scene ({len(problem.errors)} problem(s){first})")
     return BagContents(folder, scenes, gt, segments, input_topic, input_type, _storage(folder), frames, n_obs,
-                       frame_sizes, dup)
+                       frame_sizes, dup, list(problem.errors))
 
 
-def _group_odometry(seg: BagSegment, obs: list) -> tuple[int, int, int]:
+def _group_odometry(seg: BagSegment, obs: list, problem=None) -> tuple[int, int, int]:
     """Odometry messages -> snapshots: a group starts at the first stamp more than ODOM_SYNC_S after
     the previous group's first stamp; every vehicle of a group gets that first stamp."""
     if not obs:
@@ -333,8 +390,12 @@ def _group_odometry(seg: BagSegment, obs: list) -> tuple[int, int, int]:
     frames_of = seg.lane_map.frame_id if seg.lane_map is not None else None
     for ns, vid, x, y, yaw, sp, frame in obs:
         if frames_of is not None and frame and frame != frames_of:
-            raise BagError(f"Odometry of {vid!r} at {ns} ns is in frame {frame!r}, the lane map's frame is "
-                           f"{frames_of!r} (poses must be in the map frame)")
+            text = (f"Odometry of {vid!r} at {ns} ns is in frame {frame!r}, the lane map's frame is "
+                    f"{frames_of!r} (poses must be in the map frame)")
+            if problem is None:
+                raise BagError(text)
+            problem(text)
+            continue
         if start is None or ns - start > tol:
             start = ns
             seen = set()
@@ -359,6 +420,11 @@ def _track(vid: str, rows: list, offset_ns: int, method: str, dt: float | None, 
             keep.append(r)
     dup = len(rows) - len(keep)
     a = np.array([r[1:] for r in keep], dtype=np.float64).reshape(-1, 6)
+    bad = ~np.isfinite(a[:, [0, 1, 2, 4, 5]]).all(axis=1) | np.isinf(a[:, 3])    # speed NaN = no twist
+    if bad.any():       # name the place (Track would only say that there is a non-finite value)
+        k = int(np.argmax(bad))
+        raise TrackError(f"vehicle {vid!r} at stamp {keep[k][0]} ns: non-finite value in (x, y, heading, speed, "
+                         f"length, width) = {tuple(float(v) for v in a[k])}")
     t = restore_times([r[0] - offset_ns for r in keep], method, dt)
     speed = a[:, 3].copy()
     unknown = ~np.isfinite(speed)
@@ -370,7 +436,7 @@ def _track(vid: str, rows: list, offset_ns: int, method: str, dt: float | None, 
     return Track(vid, t, a[:, 0], a[:, 1], a[:, 2], speed, length, width), dup
 
 
-def _scenes_from_ground_truth(gt: dict, segments: list[BagSegment], folder: Path) -> tuple[list[Scene], int]:
+def _scenes_from_ground_truth(gt: dict, segments: list[BagSegment], folder: Path, problem=None) -> tuple[list[Scene], int]:
     scenes = []
     dup = 0
     gsegs = gt.get("segments", [])
@@ -379,34 +445,26 @@ def _scenes_from_ground_truth(gt: dict, segments: list[BagSegment], folder: Path
                        f"{len(segments)} (a truncated or edited bag?)")
     used: dict[int, set] = {}
     for s in gt.get("scenes", []):
-        i = int(s["segment"])
-        seg = segments[i]
-        off = int(s["time_offset_ns"])
-        dt = s.get("dt")
-        tracks = []
-        sizes = s.get("sizes", {})
-        for vid in s["vehicles"]:
-            rows = seg.obs.get(vid)
-            if not rows:
-                raise BagError(f"{folder}: vehicle {vid!r} of scene {s['scene_id']!r} has no observations in "
-                               f"segment {i} of the bag")
-            rows = [r for r in rows if s["first_ns"] <= r[0] <= s["last_ns"]] if "first_ns" in s else rows
-            try:
-                tr, d = _track(vid, rows, off, s.get("time_restore", "ns"), dt, sizes.get(vid))
-            except TrackError as exc:
-                raise BagError(f"{folder}: scene {s['scene_id']!r}: {exc}") from None
-            dup += d
-            tracks.append(tr)
-            used.setdefault(i, set()).add(vid)
-        n = sum(len(tr) for tr in tracks)
-        if "observations" in s and n != int(s["observations"]):
-            raise BagError(f"{folder}: scene {s['scene_id']!r} has {n} observations in the bag, its ground truth "
-                           f"says {s['observations']}")
-        meta = dict(s.get("meta") or {})
-        meta.update({"bag": str(folder), "bag_segment": i, "bag_time_offset_ns": off,
-                     "original_source": s.get("source", ""), "lane_change_events": s.get("events", [])})
-        scenes.append(Scene(scene_id=s["scene_id"], tracks=tracks, lane_map=seg.lane_map, group=s["group"],
-                            source=str(folder), dt=float(dt) if dt else 0.1, meta=meta))
+        try:
+            scene, d = _scene_from_ground_truth(s, segments, folder, used)
+        except (BagError, TrackError, KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, BagError) and (problem is None or problem.strict):
+                raise
+            text = str(exc) if isinstance(exc, (BagError, TrackError)) else f"{type(exc).__name__}: {exc}"
+            sid = s.get("scene_id", "?") if isinstance(s, dict) else "?"
+            text = text.replace(str(folder) + ": ", "")
+            if not text.startswith(f"scene {sid!r}"):
+                text = f"scene {sid!r}: {text}"
+            try:        # its vehicles are accounted for (skipped with it)
+                used.setdefault(int(s["segment"]), set()).update(s["vehicles"])
+            except (KeyError, TypeError, ValueError):
+                pass
+            if problem is None:
+                raise BagError(f"{folder}: {text}") from None
+            problem(text)
+            continue
+        dup += d
+        scenes.append(scene)
     for seg in segments:
         extra = set(seg.obs) - used.get(seg.index, set())
         if extra:
@@ -415,10 +473,50 @@ def _scenes_from_ground_truth(gt: dict, segments: list[BagSegment], folder: Path
     return scenes, dup
 
 
-def _scenes_of_foreign_bag(segments: list[BagSegment], folder: Path, input_type: str) -> tuple[list[Scene], int]:
+def _scene_from_ground_truth(s: dict, segments: list[BagSegment], folder: Path, used: dict) -> tuple[Scene, int]:
+    i = int(s["segment"])
+    seg = segments[i]
+    if seg.lane_map is None:
+        raise BagError(f"{folder}: scene {s['scene_id']!r}: its lane map message was unusable")
+    off = int(s["time_offset_ns"])
+    dt = s.get("dt")
+    tracks = []
+    dup = 0
+    sizes = s.get("sizes", {})
+    for vid in s["vehicles"]:
+        rows = seg.obs.get(vid)
+        if not rows:
+            raise BagError(f"{folder}: vehicle {vid!r} of scene {s['scene_id']!r} has no observations in "
+                           f"segment {i} of the bag")
+        rows = [r for r in rows if s["first_ns"] <= r[0] <= s["last_ns"]] if "first_ns" in s else rows
+        try:
+            tr, d = _track(vid, rows, off, s.get("time_restore", "ns"), dt, sizes.get(vid))
+        except TrackError as exc:
+            raise BagError(f"{folder}: scene {s['scene_id']!r}: {exc}") from None
+        dup += d
+        tracks.append(tr)
+    n = sum(len(tr) for tr in tracks)
+    if "observations" in s and n != int(s["observations"]):
+        raise BagError(f"{folder}: scene {s['scene_id']!r} has {n} observations in the bag, its ground truth "
+                       f"says {s['observations']}")
+    used.setdefault(i, set()).update(s["vehicles"])
+    meta = dict(s.get("meta") or {})
+    meta.update({"bag": str(folder), "bag_segment": i, "bag_time_offset_ns": off,
+                 "original_source": s.get("source", ""), "lane_change_events": s.get("events", [])})
+    return Scene(scene_id=s["scene_id"], tracks=tracks, lane_map=seg.lane_map, group=s["group"],
+                 source=str(folder), dt=float(dt) if dt else 0.1, meta=meta), dup
+
+
+def _scenes_of_foreign_bag(segments: list[BagSegment], folder: Path, input_type: str,
+                           problem=None) -> tuple[list[Scene], int]:
     scenes = []
     dup = 0
     for seg in segments:
+        if seg.lane_map is None:
+            if problem is not None:
+                problem(f"segment {seg.index} skipped: its lane map message was unusable")
+                continue
+            raise BagError(f"{folder}: segment {seg.index}: its lane map message was unusable")
         stamps = np.unique([r[0] for rows in seg.obs.values() for r in rows])
         dt = float(np.median(np.diff(stamps)) / NS) if stamps.size > 1 else 0.1
         tracks = []
@@ -426,9 +524,14 @@ def _scenes_of_foreign_bag(segments: list[BagSegment], folder: Path, input_type:
             try:
                 tr, d = _track(vid, seg.obs[vid], 0, "ns", None)
             except TrackError as exc:
-                raise BagError(f"{folder}: {exc}") from None
+                if problem is None:
+                    raise BagError(f"{folder}: {exc}") from None
+                problem(f"vehicle {vid!r} skipped: {exc}")
+                continue
             dup += d
             tracks.append(tr)
+        if not tracks:
+            continue
         sid = folder.name if len(segments) == 1 else f"{folder.name}#{seg.index}"
         scenes.append(Scene(scene_id=sid, tracks=tracks, lane_map=seg.lane_map, group=sid, source=str(folder),
                             dt=round(dt, 6), meta={"format": "rosbag", "input_type": input_type, "bag": str(folder),

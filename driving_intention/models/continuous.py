@@ -35,9 +35,21 @@ def _logsumexp(a, axis=None, keepdims=False):
 
 
 # hmmlearn reaches logsumexp through the module attribute `special` of these two modules
+_STOCK_SPECIAL = (hmmlearn._emissions.special, hmmlearn.utils.special)
 _FAST_SPECIAL = types.SimpleNamespace(logsumexp=_logsumexp)
 hmmlearn._emissions.special = _FAST_SPECIAL
 hmmlearn.utils.special = _FAST_SPECIAL
+
+
+class stock_hmmlearn:
+    """Context manager: hmmlearn exactly as installed (scipy's logsumexp), e.g. for a fair benchmark."""
+
+    def __enter__(self):
+        hmmlearn._emissions.special, hmmlearn.utils.special = _STOCK_SPECIAL
+        return self
+
+    def __exit__(self, *exc):
+        hmmlearn._emissions.special = hmmlearn.utils.special = _FAST_SPECIAL
 
 
 class FlooredGMMHMM(GMMHMM):

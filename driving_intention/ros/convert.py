@@ -37,11 +37,28 @@ def quat_of_yaw(yaw: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
 
 
+def stamp_problem(t) -> str:
+    """What is wrong with a builtin_interfaces/Time beyond what its float value shows ("" = nothing)."""
+    if not 0 <= int(t.nanosec) < 1_000_000_000:
+        return "header stamp nanosec out of range (>= 1e9)"
+    return ""
+
+
+# a pose whose orientation quaternion has a norm outside [0.9, 1.1] gives no trustworthy yaw (an
+# all-zero quaternion, an unset orientation, is the common case)
+QUAT_NORM2_MIN, QUAT_NORM2_MAX = 0.81, 1.21
+REASON_QUATERNION = "orientation quaternion not normalised"
+REASON_QUATERNION_NONFINITE = "non-finite orientation quaternion"
+REASON_TWIST = "non-finite speed in the twist"
+
+
 def tracked_array_to_batch(msg: TrackedVehicleArray) -> tuple[float, str, Batch]:
     vs = msg.vehicles
     n = len(vs)
     ids = [None] * n
     a = np.empty((n, 6))
+    reasons = None
+    isfinite = math.isfinite
     for i, v in enumerate(vs):
         p = v.pose.pose
         q = p.orientation
@@ -52,8 +69,20 @@ def tracked_array_to_batch(msg: TrackedVehicleArray) -> tuple[float, str, Batch]
         a[i, 3] = v.twist.twist.linear.x if v.has_twist else NAN
         a[i, 4] = v.length
         a[i, 5] = v.width
+        norm2 = q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w
+        problem = ""
+        if not isfinite(norm2):
+            problem = REASON_QUATERNION_NONFINITE  # (atan2 of infinities can look like a heading)
+        elif not QUAT_NORM2_MIN <= norm2 <= QUAT_NORM2_MAX:
+            problem = REASON_QUATERNION
+        elif v.has_twist and not isfinite(a[i, 3]):
+            problem = REASON_TWIST                # NaN here must not pass as "speed unknown"
+        if problem:
+            if reasons is None:
+                reasons = [""] * n
+            reasons[i] = problem
     return stamp_to_sec(msg.header.stamp), msg.header.frame_id, Batch(ids, a[:, 0], a[:, 1], a[:, 2], a[:, 3],
-                                                                      a[:, 4], a[:, 5])
+                                                                      a[:, 4], a[:, 5], reasons)
 
 
 def odometry_to_obs(msg, default_length: float, default_width: float):

@@ -4,7 +4,14 @@ A thin shell around online.OnlinePredictor: it reads its parameters (config/pred
 loads the model and lane map, subscribes to the input topic, and for every input message runs one
 prediction cycle and publishes one VehicleIntentionArray with the input's stamp. It also publishes
 RViz markers and diagnostics. All timing decisions come from message stamps; wall-clock timers
-only drive the check for wrongly typed publishers on the input topic.
+only drive the check for wrongly typed publishers on the input topic (which also publishes the
+diagnostics while such a publisher is present and no input arrives).
+
+Robustness: a bad vehicle or message is answered (STATUS_INVALID_INPUT with a reason), counted in
+the diagnostics ("rejected: <cause>") and logged once per cause, never per message. Parameters are
+checked at start-up (types included); a bad one ends the process with exit code 2 and one line
+saying which parameter is wrong and why. An unexpected error inside a cycle is logged (with its
+traceback, once per kind), answered, and all windows restart (the state is no longer trusted).
 """
 from __future__ import annotations
 
@@ -13,6 +20,7 @@ import os
 import signal
 import sys
 import time
+import traceback
 from collections import deque
 
 import numpy as np
@@ -21,8 +29,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
 from nav_msgs.msg import Odometry
 from rclpy.executors import ExternalShutdownException
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
@@ -30,7 +38,7 @@ from visualization_msgs.msg import MarkerArray
 from .. import ros_env
 from ..lanes import LaneMap, LaneMapError
 from ..models import ModelError, load_model
-from ..online import Batch, ConfigError, OnlineConfig, OnlinePredictor
+from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlineConfig, OnlinePredictor
 from ..paths import default_model_path, resolve
 from . import convert
 
@@ -58,9 +66,10 @@ PARAMETERS = {
     "stale_s": (2.0, "a vehicle unseen this long (by stamps) is dropped [s]"),
     "min_observed_steps": (9, "observed window steps needed before a vehicle is predicted"),
     "time_tolerance_s": (0.01, "an observation this close to a step time counts as observed [s]"),
-    "log_prior": ([0.0, 0.0, 0.0], "class log-priors (left, right, keep); all zeros = the model's own"),
+    "log_prior": ([0.0, 0.0, 0.0], "added to the class log-odds (left, right, keep) of the trained decision; all zeros = as trained"),
     "hysteresis": (0.0, "keep the previous intention unless another is more probable by this margin"),
-    "max_vehicles": (2000, "messages with more vehicles are rejected whole"),
+    "max_vehicles": (2000, "at most this many vehicles of one message are predicted (tracked ones first); the "
+                           "others are answered as invalid input"),
     "odometry_length": (4.5, "vehicle length assumed for Odometry input [m]"),
     "odometry_width": (1.8, "vehicle width assumed for Odometry input [m]"),
     "odometry_sync_tolerance_s": (0.02, "Odometry messages this close in stamp form one cycle [s]"),
@@ -72,6 +81,36 @@ PARAMETERS = {
 
 class StartupError(Exception):
     pass
+
+
+def _typed(name: str, value, default):
+    """A parameter's value checked against the type of its default (an integer is a valid double)."""
+    def bad(kind):
+        raise StartupError(f"parameter {name} must be {kind}, got {value!r} ({type(value).__name__})")
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            bad("true or false")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            bad("an integer")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            bad("a number")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            bad("a string")
+        return value
+    if isinstance(default, list):
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            bad("a list of numbers")
+        items = list(value)
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
+            bad("a list of numbers")
+        return [float(v) for v in items]
+    return value
 
 
 def _qos(name: str, depth: int) -> QoSProfile:
@@ -86,9 +125,18 @@ def _qos(name: str, depth: int) -> QoSProfile:
 class PredictorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("driving_intention_predictor", **kwargs)
+        p = {}
         for name, (default, desc) in PARAMETERS.items():
-            self.declare_parameter(name, default)
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+            # dynamic typing: a value of the wrong type reaches _typed, which says what is expected
+            # (rclpy's own check would end the process with a traceback)
+            self.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True))
+            p[name] = _typed(name, self.get_parameter(name).value, default)
+        overrides = getattr(self, "_parameter_overrides", None) or {}
+        unknown = sorted(k for k in overrides if k not in PARAMETERS and k != "use_sim_time"
+                         and not k.startswith("qos_overrides."))
+        if unknown:
+            self.get_logger().warning(f"unknown parameter(s) {unknown} ignored (misspelt? the parameters are "
+                                      f"those of config/predictor.yaml)")
         self.map_sub = None
         self.params = p
         self._setup(p)
@@ -134,22 +182,39 @@ class PredictorNode(Node):
         if p["odometry_length"] <= 0 or p["odometry_width"] <= 0:
             raise StartupError("parameters odometry_length / odometry_width must be positive")
         self.model_id = self.model.model_id()
+        if p["input_qos_depth"] < 1:
+            raise StartupError(f"parameter input_qos_depth must be a positive integer, got {p['input_qos_depth']!r}")
+        for k in ("markers_topic", "diagnostics_topic"):
+            if p[k] == "":
+                raise StartupError(f"parameter {k} must be a non-empty string")
         qos = _qos(p["input_qos"], int(p["input_qos_depth"]))
         out_qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50)
-        self.pub = self.create_publisher(VehicleIntentionArray, p["output_topic"], out_qos)
-        self.marker_pub = self.create_publisher(MarkerArray, p["markers_topic"], 5) if p["publish_markers"] else None
-        self.diag_pub = self.create_publisher(DiagnosticArray, p["diagnostics_topic"], 10)
+
+        def make(param, fn, *args):
+            try:
+                return fn(*args)
+            except Exception as exc:  # noqa: BLE001 - e.g. an invalid topic name: one clear line
+                text = " ".join(str(exc).split()) or type(exc).__name__
+                raise StartupError(f"parameter {param} = {p[param]!r}: {text}") from None
+
+        self.pub = make("output_topic", self.create_publisher, VehicleIntentionArray, p["output_topic"], out_qos)
+        self.marker_pub = make("markers_topic", self.create_publisher, MarkerArray, p["markers_topic"], 5) \
+            if p["publish_markers"] else None
+        self.diag_pub = make("diagnostics_topic", self.create_publisher, DiagnosticArray, p["diagnostics_topic"], 10)
         if p["input_type"] == "tracked_vehicles":
             self.input_topic = p["input_topic"]
-            self.sub = self.create_subscription(TrackedVehicleArray, self.input_topic, self._on_array, qos)
+            self.sub = make("input_topic", self.create_subscription, TrackedVehicleArray, self.input_topic,
+                            self._on_array, qos)
         else:
             self.input_topic = p["odometry_topic"]
-            self.sub = self.create_subscription(Odometry, self.input_topic, self._on_odometry, qos)
+            self.sub = make("odometry_topic", self.create_subscription, Odometry, self.input_topic, self._on_odometry,
+                            qos)
         self.expected_type = INPUT_TYPES[p["input_type"]]
         if p["lane_map_topic"]:
             latched = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                                  history=HistoryPolicy.KEEP_LAST, depth=1)
-            self.map_sub = self.create_subscription(String, p["lane_map_topic"], self._on_lane_map, latched)
+            self.map_sub = make("lane_map_topic", self.create_subscription, String, p["lane_map_topic"],
+                                self._on_lane_map, latched)
         self._odom: dict = {}
         self._odom_stamp = None
         self._odom_prev_ids: set = set()
@@ -159,6 +224,9 @@ class PredictorNode(Node):
         self._last_markers = -math.inf
         self._warned: set = set()
         self._bad_types_warned: set = set()
+        self._bad_types_now: list = []
+        self._answered_at_check = 0
+        self._last_header: Header | None = None
         self.answered = 0
         self.type_timer = self.create_timer(2.0, self._check_publisher_types)
         self.get_logger().info(
@@ -176,7 +244,10 @@ class PredictorNode(Node):
             d = json.loads(text) if text.lstrip().startswith("{") else yaml.safe_load(text)
             new = LaneMap.from_dict(d, source=f"lane map on {self.map_sub.topic_name}")
         except (LaneMapError, yaml.YAMLError, ValueError) as exc:
-            self._count_once("bad lane map message", f"{exc}")
+            self._count_once("bad lane map message", f"bad lane map message: {exc}")
+            return
+        except Exception as exc:  # noqa: BLE001 - e.g. RecursionError of a deeply nested document
+            self._count_once("bad lane map message", f"bad lane map message: {type(exc).__name__}: {exc}")
             return
         p = self.params
         if p["frame_id"] and new.frame_id != p["frame_id"]:
@@ -193,10 +264,11 @@ class PredictorNode(Node):
         t0 = time.perf_counter()
         try:
             stamp, frame, batch = convert.tracked_array_to_batch(msg)
+            problem = convert.stamp_problem(msg.header.stamp)
         except Exception as exc:  # noqa: BLE001 - a message we cannot read must not kill the node
             self._count_once("unreadable message", f"{type(exc).__name__}: {exc}")
             return
-        self._cycle(msg.header, stamp, frame, batch, t0)
+        self._cycle(msg.header, stamp, frame, batch, t0, problem)
 
     def _on_odometry(self, msg: Odometry) -> None:
         t0 = time.perf_counter()
@@ -208,10 +280,14 @@ class PredictorNode(Node):
             return
         stamp, frame = ob[0], ob[1]
         tol = p["odometry_sync_tolerance_s"]
-        if self._odom_stamp is not None and abs(stamp - self._odom_stamp[0]) > tol:
+        if self._odom_stamp is not None and not abs(stamp - self._odom_stamp[0]) <= tol:
             self._flush_odometry(t0)
         if self._odom_stamp is None:
             self._odom_stamp = (stamp, frame, msg.header)
+        if ob[2] in self._odom:            # the same vehicle twice in one cycle: the first one counts
+            self._count_once("vehicle id repeated in one odometry cycle",
+                             "vehicle id repeated in one odometry cycle (the first message is used)")
+            return
         self._odom[ob[2]] = ob
         if self._odom_prev_ids and self._odom_prev_ids <= set(self._odom):
             self._flush_odometry(t0)  # every vehicle of the previous cycle has reported: answer now
@@ -225,50 +301,86 @@ class PredictorNode(Node):
         self._odom = {}
         self._odom_stamp = None
         a = np.array([o[3:9] for o in obs], dtype=np.float64).reshape(-1, 6)
-        batch = Batch([o[2] for o in obs], a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5])
+        bad_twist = ~np.isfinite(a[:, 3])        # Odometry always carries a twist: NaN is not "unknown"
+        reasons = [convert.REASON_TWIST if b else "" for b in bad_twist] if bad_twist.any() else None
+        batch = Batch([o[2] for o in obs], a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], reasons)
         frames = {o[1] for o in obs}
-        self._cycle(header, stamp, frame if len(frames) == 1 else "<mixed frames>", batch, t0)
+        self._cycle(header, stamp, frame if len(frames) == 1 else "<mixed frames>", batch, t0,
+                    convert.stamp_problem(header.stamp))
 
     # ------------------------------------------------------------------ the cycle
-    def _cycle(self, in_header: Header, stamp: float, frame: str, batch: Batch, t0: float) -> None:
+    def _cycle(self, in_header: Header, stamp: float, frame: str, batch: Batch, t0: float, problem: str = "") -> None:
         p = self.params
+        published = False
         try:
-            if p["frame_id"] and frame != p["frame_id"]:
+            if problem:
+                ans = self.predictor.reject(stamp, batch, problem, cause=problem)
+                self._log_once(problem, f"message rejected: {problem}")
+            elif p["frame_id"] and frame != p["frame_id"]:
                 reason = f"frame_id {frame!r} is not the expected {p['frame_id']!r}"
-                self._count_once("wrong frame_id", reason)
-                ans = self.predictor._reject_message(stamp, batch, reason)
-                self.predictor.counters["messages"] += 1
+                ans = self.predictor.reject(stamp, batch, reason, cause="wrong frame_id")
+                self._log_once("wrong frame_id", f"message rejected: {reason}")
             else:
                 ans = self.predictor.update(stamp, batch)
                 if not ans.accepted:
-                    self._count_once(ans.message_reason, ans.message_reason, counted=True)
-                for r, n in ans.rejected.items():
-                    if ans.accepted:
-                        self._count_once(r, f"{n} vehicle(s): {r}", counted=True)
+                    self._log_once(ans.message_cause, f"message rejected: {ans.message_reason}")
+                else:
+                    for r, n in ans.rejected.items():
+                        self._log_once(r, f"{n} vehicle(s): {r}")
+                    for r, n in ans.notices.items():
+                        self._log_once(r, f"{n} vehicle(s): {r}", prefix="input problem: ")
+                    n_off = int(np.count_nonzero(ans.status == STATUS_OFF_MAP))
+                    if n_off:
+                        self._log_once("off map", f"{n_off} vehicle(s) not on any lane of the lane map "
+                                                  f"{self.lane_map.name!r} (answered with STATUS_OFF_MAP; "
+                                                  "counted as off_map in the diagnostics)", prefix="")
             header = Header(stamp=in_header.stamp, frame_id=p["frame_id"] or frame)
+            self._last_header = header
             out = convert.answer_to_msg(ans, header, self.model_id)
             self.pub.publish(out)
+            published = True
             self.answered += 1
             dt_ms = (time.perf_counter() - t0) * 1e3
             self._cycle_ms.append(dt_ms)
             self._period_ms.append(dt_ms)
-            if self.marker_pub is not None and stamp - self._last_markers >= p["marker_period_s"] \
+            if self.marker_pub is not None and _due(self._last_markers, stamp, p["marker_period_s"]) \
                     and self.marker_pub.get_subscription_count() > 0:
                 self._last_markers = stamp
                 self.marker_pub.publish(convert.markers(ans, batch, header))
-            if not math.isfinite(self._last_diag) or stamp - self._last_diag >= p["diagnostics_period_s"] \
-                    or stamp < self._last_diag:
+            if _due(self._last_diag, stamp, p["diagnostics_period_s"]):
                 self._last_diag = stamp
                 self._publish_diagnostics(header)
-        except Exception as exc:  # noqa: BLE001 - log, count, keep running
-            self._count_once(f"internal error {type(exc).__name__}", f"cycle failed: {type(exc).__name__}: {exc}")
+        except Exception as exc:  # noqa: BLE001 - log, count, answer, restart the windows, keep running
+            self._internal_error(exc, in_header, stamp, frame, batch, answered=published)
+
+    def _internal_error(self, exc: Exception, in_header: Header, stamp, frame, batch, answered: bool) -> None:
+        key = f"internal error {type(exc).__name__}"
+        self.predictor.rejections[key] += 1
+        if key not in self._warned:
+            self._warned.add(key)
+            self.get_logger().error(f"cycle failed ({type(exc).__name__}: {exc}); all windows restarted; logged "
+                                    f"once per kind, counted in the diagnostics:\n{traceback.format_exc()}")
+        try:
+            self.predictor.restart()
+            if not answered:    # subscribers get an answer for every message, even this one
+                reason = f"internal error ({type(exc).__name__}); windows restarted"
+                ans = self.predictor._reject_message(stamp, batch, reason, key)
+                header = Header(stamp=in_header.stamp, frame_id=self.params["frame_id"] or frame)
+                self.pub.publish(convert.answer_to_msg(ans, header, self.model_id))
+                self.answered += 1
+        except Exception:  # noqa: BLE001 - nothing more can be done for this message
+            pass
+
+    def _log_once(self, key: str, text: str, prefix: str = "rejected input: ") -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            text = " ".join(str(text).split())[:2000]
+            self.get_logger().warning(f"{prefix}{text} (logged once per cause; counts in diagnostics)")
 
     def _count_once(self, key: str, text: str, counted: bool = False) -> None:
         if not counted:
             self.predictor.rejections[key] += 1
-        if key not in self._warned:
-            self._warned.add(key)
-            self.get_logger().warning(f"rejected input: {text} (logged once per cause; counts in diagnostics)")
+        self._log_once(key, text)
 
     def _publish_diagnostics(self, header: Header) -> None:
         pr = self.predictor
@@ -283,10 +395,13 @@ class PredictorNode(Node):
             "off_map": pr.counters["off_map"], "evicted": pr.counters["evicted"],
             "time_resets": pr.counters["time_resets"], "inputs_rejected": rejected, "model": self.model_id,
         }
+        values["wrong_type_publishers"] = len(self._bad_types_now)
         for r, n in sorted(pr.rejections.items()):
             values[f"rejected: {r}"] = n
-        level = 1 if rejected else 0
+        level = 1 if rejected or self._bad_types_now else 0
         msg = f"{pr.tracked} vehicles tracked, {rejected} inputs rejected" if rejected else f"{pr.tracked} vehicles tracked"
+        if self._bad_types_now:
+            msg += f"; publisher(s) of the wrong type on {self.sub.topic_name}: {', '.join(self._bad_types_now)}"
         self.diag_pub.publish(convert.diagnostics(header, "driving_intention: predictor", self.get_name(), level,
                                                   msg, values))
 
@@ -295,14 +410,58 @@ class PredictorNode(Node):
             infos = self.get_publishers_info_by_topic(self.sub.topic_name)
         except Exception:  # noqa: BLE001
             return
+        bad_now = set()
         for info in infos:
-            if info.topic_type != self.expected_type and info.topic_type not in self._bad_types_warned:
+            if info.topic_type == self.expected_type:
+                continue
+            bad_now.add(info.topic_type)
+            if info.topic_type not in self._bad_types_warned:
                 self._bad_types_warned.add(info.topic_type)
                 self.predictor.rejections[f"publisher of wrong type {info.topic_type}"] += 1
                 self.get_logger().warning(
                     f"a publisher ({info.node_namespace.rstrip('/')}/{info.node_name}) sends {info.topic_type} on "
                     f"{self.sub.topic_name}, but this node expects {self.expected_type} (input_type="
                     f"{self.params['input_type']}); its messages are not received")
+        self._bad_types_now = sorted(bad_now)
+        # the diagnostics are driven by input stamps; while a wrongly typed publisher is all there is,
+        # publish them from here, so the problem shows on /diagnostics too
+        try:
+            if bad_now and self.answered == self._answered_at_check:
+                header = self._last_header or Header(stamp=self.get_clock().now().to_msg(),
+                                                     frame_id=self.params["frame_id"])
+                self._publish_diagnostics(header)
+        except Exception:  # noqa: BLE001 - diagnostics are best effort
+            pass
+        self._answered_at_check = self.answered
+
+
+def _due(last: float, stamp: float, period: float) -> bool:
+    """A periodic output is due: first time, a period of stamp time later, or time went back by more than
+    a period (a restarted recording, or a far-future stamp seen before)."""
+    return not math.isfinite(last) or stamp - last >= period or stamp < last - period
+
+
+def params_file_problem(argv: list) -> str | None:
+    """What is wrong with a ``--params-file`` of the command line that rcl would accept silently (a file
+    that is valid YAML but holds no ``ros__parameters`` mapping at all); None when nothing is."""
+    import yaml
+    from pathlib import Path
+
+    def has_params(d, depth=0) -> bool:
+        return isinstance(d, dict) and depth < 16 and any(
+            (k == "ros__parameters" and isinstance(v, dict)) or has_params(v, depth + 1) for k, v in d.items())
+
+    for f in [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]:
+        try:
+            d = yaml.safe_load(Path(f).read_text())
+        except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):
+            continue                        # rcl reports these itself, with the place
+        if not isinstance(d, dict):
+            return f"parameters file {f}: expected a mapping '<node name or /**>: ros__parameters: ...', got " \
+                   f"{type(d).__name__}"
+        if not has_params(d):
+            return f"parameters file {f}: holds no 'ros__parameters' mapping (nothing would be set)"
+    return None
 
 
 def main(argv=None) -> int:
@@ -311,7 +470,17 @@ def main(argv=None) -> int:
     if problem:
         print(f"predictor: refusing to start: {problem}", file=sys.stderr)
         return 2
-    rclpy.init(args=argv)
+    problem = params_file_problem(list(argv))
+    if problem:
+        print(f"predictor: start-up failed: {problem}", file=sys.stderr)
+        return 2
+    try:
+        rclpy.init(args=argv)
+    except Exception as exc:  # noqa: BLE001 - e.g. an unparsable --params-file: one line, no traceback
+        text = " ".join(str(exc).split())
+        print(f"predictor: start-up failed: cannot initialise ROS (arguments / parameters file): {text}",
+              file=sys.stderr)
+        return 2
     node = None
     stop = {"sig": None}
 
@@ -322,7 +491,12 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, on_term)
     code = 0
     try:
-        node = PredictorNode()
+        try:
+            node = PredictorNode()
+        except (StartupError, KeyboardInterrupt, ExternalShutdownException):
+            raise
+        except Exception as exc:  # noqa: BLE001 - a start-up problem nobody foresaw: say so, exit 2
+            raise StartupError(f"unexpected {type(exc).__name__}: {exc}\n{traceback.format_exc()}") from None
         rclpy.spin(node)
     except StartupError as exc:
         print(f"predictor: start-up failed: {exc}", file=sys.stderr)
