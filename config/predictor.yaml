@@ -39,11 +39,11 @@
     min_observed_steps: 9
     # an observation this close to a step time counts as observed [s]
     time_tolerance_s: 0.01
-    # class log-priors (left, right, keep); all zeros = the model's own
+    # added to the class log-odds (left, right, keep) of the trained decision; all zeros = as trained
     log_prior: [0.0, 0.0, 0.0]
     # keep the previous intention unless another is more probable by this margin
     hysteresis: 0.0
-    # messages with more vehicles are rejected whole
+    # at most this many vehicles of one message are predicted (tracked ones first); the others are answered as invalid input
     max_vehicles: 2000
     # vehicle length assumed for Odometry input [m]
     odometry_length: 4.5

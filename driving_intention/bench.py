@@ -4,8 +4,12 @@ Each benchmark prints its figures and they all go into one JSON (with the machin
 
 ``scoring``     batch scorer vs hmmlearn's ``score`` called per vehicle and HMM (what a user would
                 write), same windows and models, same process; N = 1 ... 500 vehicles; for the paper's
-                continuous (GMM-HMM) and discrete settings and the bundled default model.
-``node_cycle``  one prediction cycle as the node runs it (input message -> arrays, window update,
+                continuous (GMM-HMM) and discrete settings and the bundled default model. ``batch_ms``
+                computes what hmmlearn does (every window's log-likelihood under every HMM, incl. the
+                codebook lookup or the standardisation); ``batch_with_decision_ms`` also the suffix
+                likelihoods, the decision and the probabilities (the node's work).
+``node_cycle``  one prediction cycle as the node runs it (serialized input as the raw subscription
+                hands it over -> arrays (ros/cdr.py), window update,
                 features with surrounding vehicles, scoring, output message built), synthetic
                 traffic (traffic.py) with N = 10, 50, 200 vehicles per message: p50 / p99 / max.
 ``e2e``         the installed node in its own process over DDS on loopback: a publisher at 10 Hz
@@ -99,8 +103,12 @@ def bench_scoring(quick: bool) -> list[dict]:
             reps = max(3, int(200 / n)) if not quick else max(2, int(50 / n))
             t0 = time.perf_counter()
             for _ in range(reps):
-                sc.score(X)
+                sc.loglik(X)            # what hmmlearn's score gives: each window's log-likelihood per HMM
             batch = (time.perf_counter() - t0) / reps * 1e3
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                sc.score(X)             # what the node runs: + suffix likelihoods, decision, probabilities
+            full = (time.perf_counter() - t0) / reps * 1e3
             hreps = 1 if n >= 100 or quick else 2
             with continuous.stock_hmmlearn():      # hmmlearn as installed, as a user would call it
                 t0 = time.perf_counter()
@@ -111,10 +119,12 @@ def bench_scoring(quick: bool) -> list[dict]:
                             h.score(obs)
                 hl = (time.perf_counter() - t0) / hreps * 1e3
             row = {"model": model.meta.get("name", model.kind), "components": model.n_components, "n": n,
-                   "batch_ms": round(batch, 4), "hmmlearn_ms": round(hl, 3), "ratio": round(hl / batch, 1)}
+                   "batch_ms": round(batch, 4), "hmmlearn_ms": round(hl, 3), "ratio": round(hl / batch, 1),
+                   "batch_with_decision_ms": round(full, 4), "ratio_with_decision": round(hl / full, 1)}
             out.append(row)
             print(f"scoring  {row['model']:<34} n={n:<4} batch {batch:8.3f} ms   hmmlearn {hl:9.2f} ms   "
-                  f"ratio {hl / batch:7.1f}x", flush=True)
+                  f"ratio {hl / batch:7.1f}x   (with suffixes + decision {full:7.3f} ms, {hl / full:6.1f}x)",
+                  flush=True)
     return out
 
 
@@ -146,22 +156,29 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     from .models import load_model
     from .online import OnlinePredictor
     from .paths import config_file, default_model_path
-    from .ros.convert import answer_to_msg, tracked_array_to_batch
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import serialize_message
+
+    from .ros.cdr import decode_tracked_array
+    from .ros.convert import answer_to_msg
 
     model = load_model(default_model_path())
     lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
     out = []
     warm, meas = 60, (150 if quick else 600)
     for n in (10, 50, 200):
-        msgs = _messages(n, warm + meas)
+        # the node's path: the serialized message as the raw subscription hands it over (ros/cdr.py)
+        msgs = [serialize_message(m) for m in _messages(n, warm + meas)]
         op = OnlinePredictor(load_model(default_model_path()), lm)
         times = []
         ok = 0
-        for k, msg in enumerate(msgs):
+        for k, raw in enumerate(msgs):
             t0 = time.perf_counter()
-            stamp, frame, batch = tracked_array_to_batch(msg)
-            ans = op.update(stamp, batch)
-            answer_to_msg(ans, Header(stamp=msg.header.stamp, frame_id="map"), "bench")
+            dec = decode_tracked_array(raw)
+            if dec is None:
+                raise RuntimeError("bench messages must take the node's fast path")
+            ans = op.update(dec.stamp, dec.batch)
+            answer_to_msg(ans, Header(stamp=Time(sec=dec.sec, nanosec=dec.nanosec), frame_id="map"), "bench")
             dt = (time.perf_counter() - t0) * 1e3
             if k >= warm:
                 times.append(dt)
@@ -200,7 +217,10 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, d
               "lane_map_topic": ""}
     rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
     print(f"e2e: building {count} messages of {n} vehicles ...", flush=True)
-    msgs = _messages(n, count, seed=3)
+    from rclpy.serialization import serialize_message
+    # serialized up front: the publisher hands the bytes to DDS as a C++ tracker would, so the latency
+    # is the node's (and DDS's), not the 1.5 ms rclpy spends serializing 200 vehicles in Python
+    msgs = [(m.header.stamp.sec, m.header.stamp.nanosec, serialize_message(m)) for m in _messages(n, count, seed=3)]
     rclpy.init()
     sent: dict = {}
     lat = []
@@ -224,15 +244,15 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, d
         period = 1.0 / rate_hz
         t_start = time.perf_counter()
         rss_warm = None
-        for k, msg in enumerate(msgs):
+        for k, (sec, nsec, raw) in enumerate(msgs):
             target = t_start + k * period
             while True:
                 now = time.perf_counter()
                 if now >= target:
                     break
                 rclpy.spin_once(cli, timeout_sec=min(0.002, target - now))
-            sent[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.perf_counter()
-            pub.publish(msg)
+            sent[(sec, nsec)] = time.perf_counter()
+            pub.publish(raw)
             if k == int(10 * rate_hz):
                 rss_warm = _rss_mb(node.proc.pid)
             if k % int(rate_hz * 30) == 0 and k:
@@ -243,7 +263,8 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, d
         rss_end = _rss_mb(node.proc.pid)
         cli.destroy_node()
     rclpy.try_shutdown()
-    e2e = {"n": n, "rate_hz": rate_hz, "duration_s": duration, "p50_ms": round(_pct(lat, 50), 3),
+    e2e = {"n": n, "rate_hz": rate_hz, "duration_s": duration,
+           "measured": "publish of the serialized input -> answer received and deserialized by an rclpy subscriber", "p50_ms": round(_pct(lat, 50), 3),
            "p99_ms": round(_pct(lat, 99), 3), "max_ms": round(max(lat), 3) if lat else None,
            "sent": len(sent), "answered": len(lat), "lost": len(sent) - len(lat)}
     mem = {"rss_mb_idle": round(rss0, 1), "rss_mb": round(rss_warm or rss_end, 1), "rss_mb_end": round(rss_end, 1),

@@ -46,6 +46,13 @@ def default_run():
     return {"label": "default predictor (HMM bands + logistic decision)", "type": "hmm", "config": cfg}
 
 
+def _with_context(target_columns: list) -> list:
+    """The default's target columns plus every surrounding-vehicle and speed-ratio column."""
+    from .features import columns
+    target = set(columns("target.v2"))
+    return list(target_columns) + [c for c in columns("target+surround+speed.v2") if c not in target]
+
+
 def _ablation() -> list[dict]:
     d = default_run()["config"]
     base = {"kind": "continuous", "feature_set": d["feature_set"], "columns": d["columns"], "states": d["states"],
@@ -86,7 +93,8 @@ def experiments() -> dict:
                      _hmm("discrete, + surrounding + speed ratio", **{**DISC, "feature_set": "full"}),
                      {**default_run(), "label": "default predictor, target only"},
                      {**default_run(), "label": "default predictor, + surrounding + speed ratio",
-                      "config": {**default_run()["config"], "feature_set": "target+surround+speed.v2"}}]},
+                      "config": {**default_run()["config"], "feature_set": "target+surround+speed.v2",
+                                 "columns": _with_context(default_run()["config"]["columns"])}}]},
         "baselines": {
             "title": "Baselines and the paper's HMMs (target features)", "data": [VEHICLES, COMMONROAD],
             "runs": _baselines() + [_hmm("paper: discrete HMM K = 32 + priors", **DISC),

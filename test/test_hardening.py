@@ -451,3 +451,35 @@ def test_internal_error_in_a_cycle_is_answered_logged_and_recovered(ros):
         assert all(v.status == 1 and v.steps_observed == 1 for v in after), [v.status_reason for v in after]
     finally:
         node.destroy_node()
+
+
+def test_malformed_serialized_messages_on_the_input_topic(ros):
+    """Bytes that are no TrackedVehicleArray, published raw on the input topic: each is counted as an
+    unreadable message and logged once; the node stays up and the next messages are answered."""
+    from rclpy.serialization import serialize_message
+    t = topics()
+    with Predictor({**t, "input_qos": "reliable", "input_qos_depth": 100}) as node:
+        node.wait_ready()
+        c = Client(t)
+        c.wait_matched()
+        good = serialize_message(array(BASE, good_vehicles(0.0)))
+        huge = bytearray(good)
+        n_at = good.find(b"map\x00") + 4
+        huge[n_at:n_at + 4] = (10 ** 9).to_bytes(4, "little")
+        bad = [good[:len(good) // 2], good[:7], bytes(huge), b"\x00\x01\x00\x00" + b"\xff" * 40]
+        for k, raw in enumerate(bad):
+            c.pub.publish(raw)
+            c.publish(array(BASE + 0.1 * (k + 1), good_vehicles(0.1 * (k + 1))), spin=0.2)
+        for k in range(5, 16):
+            c.publish(array(BASE + 0.1 * k, good_vehicles(0.1 * k)), spin=0.05)
+        c.wait_answers(15)
+        c.spin(1.0)
+        assert len(c.answers) == 15, len(c.answers)           # every readable message answered, in order
+        for a in c.answers:
+            well_formed(a)
+        vals = diag_values(c)
+        assert int(vals["rejected: unreadable message"]) == len(bad), vals
+        log = node.log()
+        assert warnings_about(log, "unreadable message") == 1 and "Traceback" not in log
+        assert node.proc.poll() is None
+        c.close()

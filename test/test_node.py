@@ -267,3 +267,20 @@ def test_lane_map_from_a_latched_topic(ros):
         last = c.answers[-1].intentions[0]
         assert last.status == 0 and last.lane_id == "up"
         c.close()
+
+
+def test_readme_parameter_table_is_the_declared_parameters():
+    """README's parameter table lists every parameter with the code's default and description."""
+    import json
+    import re
+    from driving_intention.ros.node import PARAMETERS
+    text = (REPO / "README.md").read_text()
+    section = text.split("### Parameters", 1)[1].split("\n### ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        m = re.match(r"\| `(\w+)` \| `(.*)` \| (.*) \|$", line)
+        if m:
+            rows[m.group(1)] = (m.group(2), m.group(3))
+    assert set(rows) == set(PARAMETERS)
+    for name, (default, desc) in PARAMETERS.items():
+        assert rows[name] == (json.dumps(default), desc), name

@@ -15,6 +15,7 @@ traceback, once per kind), answered, and all windows restart (the state is no lo
 """
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -25,12 +26,14 @@ from collections import deque
 
 import numpy as np
 import rclpy
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
 from nav_msgs.msg import Odometry
 from rclpy.executors import ExternalShutdownException
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
@@ -40,7 +43,7 @@ from ..lanes import LaneMap, LaneMapError
 from ..models import ModelError, load_model
 from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlineConfig, OnlinePredictor
 from ..paths import default_model_path, resolve
-from . import convert
+from . import cdr, convert
 
 INPUT_TYPES = {"tracked_vehicles": "driving_intention_msgs/msg/TrackedVehicleArray",
                "odometry": "nav_msgs/msg/Odometry"}
@@ -66,7 +69,8 @@ PARAMETERS = {
     "stale_s": (2.0, "a vehicle unseen this long (by stamps) is dropped [s]"),
     "min_observed_steps": (9, "observed window steps needed before a vehicle is predicted"),
     "time_tolerance_s": (0.01, "an observation this close to a step time counts as observed [s]"),
-    "log_prior": ([0.0, 0.0, 0.0], "added to the class log-odds (left, right, keep) of the trained decision; all zeros = as trained"),
+    "log_prior": ([0.0, 0.0, 0.0], "added to the class log-odds (left, right, keep) of the trained decision; all "
+                                   "zeros = as trained"),
     "hysteresis": (0.0, "keep the previous intention unless another is more probable by this margin"),
     "max_vehicles": (2000, "at most this many vehicles of one message are predicted (tracked ones first); the "
                            "others are answered as invalid input"),
@@ -190,9 +194,9 @@ class PredictorNode(Node):
         qos = _qos(p["input_qos"], int(p["input_qos_depth"]))
         out_qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50)
 
-        def make(param, fn, *args):
+        def make(param, fn, *args, **kwargs):
             try:
-                return fn(*args)
+                return fn(*args, **kwargs)
             except Exception as exc:  # noqa: BLE001 - e.g. an invalid topic name: one clear line
                 text = " ".join(str(exc).split()) or type(exc).__name__
                 raise StartupError(f"parameter {param} = {p[param]!r}: {text}") from None
@@ -204,7 +208,7 @@ class PredictorNode(Node):
         if p["input_type"] == "tracked_vehicles":
             self.input_topic = p["input_topic"]
             self.sub = make("input_topic", self.create_subscription, TrackedVehicleArray, self.input_topic,
-                            self._on_array, qos)
+                            self._on_array, qos, raw=True)
         else:
             self.input_topic = p["odometry_topic"]
             self.sub = make("odometry_topic", self.create_subscription, Odometry, self.input_topic, self._on_odometry,
@@ -260,13 +264,21 @@ class PredictorNode(Node):
         self.get_logger().info(f"lane map replaced by {new.name!r} ({len(new.lanes)} lanes) from "
                                f"{self.map_sub.topic_name}; all windows restarted")
 
-    def _on_array(self, msg: TrackedVehicleArray) -> None:
+    def _on_array(self, msg) -> None:
+        """One TrackedVehicleArray: its serialized bytes (the subscription is raw, ros/cdr.py) or a message."""
         t0 = time.perf_counter()
         try:
+            if isinstance(msg, (bytes, bytearray, memoryview)):
+                dec = cdr.decode_tracked_array(msg)
+                if dec is not None:
+                    header = Header(stamp=Time(sec=dec.sec, nanosec=dec.nanosec), frame_id=dec.frame_id)
+                    self._cycle(header, dec.stamp, dec.frame_id, dec.batch, t0, convert.stamp_problem(header.stamp))
+                    return
+                msg = deserialize_message(bytes(msg), TrackedVehicleArray)   # what the fast path leaves to rclpy
             stamp, frame, batch = convert.tracked_array_to_batch(msg)
             problem = convert.stamp_problem(msg.header.stamp)
         except Exception as exc:  # noqa: BLE001 - a message we cannot read must not kill the node
-            self._count_once("unreadable message", f"{type(exc).__name__}: {exc}")
+            self._count_once("unreadable message", f"unreadable message ({type(exc).__name__}: {exc})")
             return
         self._cycle(msg.header, stamp, frame, batch, t0, problem)
 
@@ -497,6 +509,8 @@ def main(argv=None) -> int:
             raise
         except Exception as exc:  # noqa: BLE001 - a start-up problem nobody foresaw: say so, exit 2
             raise StartupError(f"unexpected {type(exc).__name__}: {exc}\n{traceback.format_exc()}") from None
+        gc.collect()
+        gc.freeze()        # the model, map and ROS objects of start-up: out of every later collection
         rclpy.spin(node)
     except StartupError as exc:
         print(f"predictor: start-up failed: {exc}", file=sys.stderr)

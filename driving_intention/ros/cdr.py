@@ -1,0 +1,157 @@
+"""Fast decoding of a serialized ``driving_intention_msgs/TrackedVehicleArray`` straight into a Batch.
+
+rclpy turns a 200-vehicle TrackedVehicleArray (about 140 kB: two 36-element covariances per
+vehicle) into some 2,000 Python objects before the callback sees it; that alone takes 6-7 ms per
+message (p99 about 25 ms with the garbage collections it triggers) -- more than the whole
+prediction cycle. The node therefore subscribes to the serialized bytes (``raw=True``) and reads
+the few fields it needs with one short loop over the vehicles (string lengths make the offsets
+variable) and numpy gathers for the numbers.
+
+The layout is plain CDR (XCDR1, as rmw_fastrtps writes it): a 4-byte encapsulation header, then
+the fields in order, each aligned to its size (8 for float64) relative to the end of that header;
+strings are a uint32 length that counts a trailing NUL, then the bytes.
+
+`decode_tracked_array` returns None for anything it does not handle exactly like rclpy would
+(big-endian encapsulation, a bool byte other than 0 / 1, an empty or embedded-NUL string, bytes
+that are not UTF-8, a buffer too short for what it announces): the caller then falls back to
+``rclpy.serialization.deserialize_message`` and `convert.tracked_array_to_batch`, which either
+reads the message or raises, so a malformed message is refused exactly as before. One case is
+refused here directly (`MalformedMessage`): a vehicle count that the bytes cannot hold. A test
+checks that both paths give the same result on arbitrary messages.
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..online import Batch
+from .convert import (QUAT_NORM2_MAX, QUAT_NORM2_MIN, REASON_QUATERNION, REASON_QUATERNION_NONFINITE,
+                      REASON_TWIST)
+
+_BASE = 4                                  # the encapsulation header
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_POSE_BYTES = (3 + 4 + 36) * 8             # Point, Quaternion, covariance[36]
+_TWIST_BYTES = (3 + 3 + 36) * 8            # linear, angular, covariance[36]
+_TAIL_BYTES = 3 * 4                        # float32 length, width, existence_probability
+_MIN_VEHICLE_BYTES = 4 + 1 + _POSE_BYTES + 1 + _TWIST_BYTES + _TAIL_BYTES
+
+
+class MalformedMessage(ValueError):
+    pass
+
+
+@dataclass
+class Decoded:
+    sec: int
+    nanosec: int
+    frame_id: str
+    batch: Batch
+
+    @property
+    def stamp(self) -> float:
+        return self.sec + self.nanosec * 1e-9
+
+
+def _string(buf: bytes, o: int, end: int):
+    """(text, new offset) of the CDR string at relative offset o, or None."""
+    o = (o + 3) & ~3
+    if _BASE + o + 4 > end:
+        return None
+    (n,) = _U32.unpack_from(buf, _BASE + o)
+    o += 4
+    if n == 0 or _BASE + o + n > end:
+        return None
+    raw = buf[_BASE + o:_BASE + o + n]
+    if raw.find(b"\x00") != n - 1:
+        return None
+    try:
+        return raw[:-1].decode("utf-8"), o + n
+    except UnicodeDecodeError:
+        return None
+
+
+def decode_tracked_array(buf) -> Decoded | None:
+    """The stamp, frame and vehicles of a serialized TrackedVehicleArray; None = use rclpy instead."""
+    if not isinstance(buf, bytes):
+        buf = bytes(buf)
+    end = len(buf)
+    if end < _BASE + 16 or buf[0:2] != b"\x00\x01":        # CDR little endian only
+        return None
+    sec, nanosec = _STAMP.unpack_from(buf, _BASE)
+    got = _string(buf, 8, end)
+    if got is None:
+        return None
+    frame_id, o = got
+    o = (o + 3) & ~3
+    if _BASE + o + 4 > end:
+        return None
+    (n,) = _U32.unpack_from(buf, _BASE + o)
+    o += 4
+    if n * _MIN_VEHICLE_BYTES > end - _BASE - o:
+        # more vehicles than the bytes can hold: malformed for certain, and not worth an allocation
+        raise MalformedMessage(f"TrackedVehicleArray announces {n} vehicles in {end} bytes")
+    ids = [None] * n
+    pose_at = np.empty(n, dtype=np.int64)
+    flag_at = np.empty(n, dtype=np.int64)
+    twist_at = np.empty(n, dtype=np.int64)
+    tail_at = np.empty(n, dtype=np.int64)
+    unpack = _U32.unpack_from
+    for i in range(n):
+        o = (o + 3) & ~3
+        if _BASE + o + 4 > end:
+            return None
+        (k,) = unpack(buf, _BASE + o)
+        o += 4
+        if k == 0 or _BASE + o + k > end:
+            return None
+        raw = buf[_BASE + o:_BASE + o + k]
+        if raw.find(b"\x00") != k - 1:
+            return None
+        try:
+            ids[i] = raw[:-1].decode("utf-8")
+        except UnicodeDecodeError:
+            return None
+        o = (o + k + 7) & ~7
+        pose_at[i] = o
+        o += _POSE_BYTES
+        flag_at[i] = o
+        o = (o + 1 + 7) & ~7
+        twist_at[i] = o
+        o = (o + _TWIST_BYTES + 3) & ~3
+        tail_at[i] = o
+        o += _TAIL_BYTES
+    if _BASE + o > end:
+        return None
+    f8 = np.frombuffer(buf, dtype="<f8", count=(end - _BASE) // 8, offset=_BASE)
+    f4 = np.frombuffer(buf, dtype="<f4", count=(end - _BASE) // 4, offset=_BASE)
+    u1 = np.frombuffer(buf, dtype=np.uint8)
+    has_twist = u1[_BASE + flag_at]
+    if np.any(has_twist > 1):
+        return None
+    has_twist = has_twist.astype(bool)
+    p = pose_at // 8
+    x, y = f8[p], f8[p + 1]
+    qx, qy, qz, qw = f8[p + 3], f8[p + 4], f8[p + 5], f8[p + 6]
+    with np.errstate(invalid="ignore", over="ignore"):
+        heading = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        norm2 = qx * qx + qy * qy + qz * qz + qw * qw
+    speed = np.where(has_twist, f8[twist_at // 8], np.nan)
+    t = tail_at // 4
+    length = f4[t].astype(np.float64)
+    width = f4[t + 1].astype(np.float64)
+    reasons = None
+    bad_q = ~np.isfinite(norm2)
+    odd_q = ~bad_q & ~((norm2 >= QUAT_NORM2_MIN) & (norm2 <= QUAT_NORM2_MAX))
+    bad_t = ~bad_q & ~odd_q & has_twist & ~np.isfinite(speed)
+    if bad_q.any() or odd_q.any() or bad_t.any():
+        reasons = [""] * n
+        for i in np.flatnonzero(bad_q):
+            reasons[i] = REASON_QUATERNION_NONFINITE
+        for i in np.flatnonzero(odd_q):
+            reasons[i] = REASON_QUATERNION
+        for i in np.flatnonzero(bad_t):
+            reasons[i] = REASON_TWIST
+    return Decoded(sec, nanosec, frame_id, Batch(ids, x, y, heading, speed, length, width, reasons))
