@@ -71,3 +71,22 @@ def by_id(answer: VehicleIntentionArray) -> dict:
 
 def probs(v) -> np.ndarray:
     return np.array([v.probability_left, v.probability_right, v.probability_keep], dtype=np.float64)
+
+
+def ngsim_lane_y(lane: int) -> float:
+    """Centre of NGSIM lane `lane` (1 = leftmost) in the map frame of the 12 ft lane map."""
+    return -(lane - 0.5) * 3.6576
+
+
+def odometry(vid: str, stamp: float, x: float, lane: int, speed: float = 12.0, frame: str = "map") -> Odometry:
+    """A nav_msgs/Odometry of vehicle `vid` at `stamp`, driving along lane `lane` with heading 0."""
+    from driving_intention.ros.convert import quat_of_yaw, sec_to_stamp
+    m = Odometry()
+    m.header.stamp = sec_to_stamp(stamp)
+    m.header.frame_id = frame
+    m.child_frame_id = vid
+    m.pose.pose.position.x = float(x)
+    m.pose.pose.position.y = ngsim_lane_y(lane)
+    m.pose.pose.orientation = quat_of_yaw(0.0)
+    m.twist.twist.linear.x = float(speed)
+    return m

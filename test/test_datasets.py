@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from driving_intention.datasets import DatasetError, detect, load_folder
-from driving_intention.datasets.commonroad import CommonRoadError, read_scene
+from driving_intention.datasets.commonroad import read_scene
 from driving_intention.datasets.ngsim_csv import NgsimCsvError, read_vehicle
 
 
@@ -97,21 +97,6 @@ def test_bad_scene_is_skipped_unless_strict(commonroad_dir, tmp_path):
     assert "zz_truncated.xml" in res.errors[0] and "malformed XML" in res.errors[0] and "line" in res.errors[0]
     with pytest.raises(DatasetError, match="zz_truncated.xml"):
         load_folder(tmp_path, strict=True)
-
-
-@pytest.mark.parametrize("edit, msg", [
-    (lambda s: s.replace('commonRoadVersion="2018b"', 'commonRoadVersion="2099z"'), "not supported"),
-    (lambda s: s.replace('timeStepSize="0.1"', 'timeStepSize="abc"'), "timeStepSize"),
-    (lambda s: s.replace("<velocity>", "<speed>", 1).replace("</velocity>", "</speed>", 1), "<velocity> is missing"),
-    (lambda s: s.replace("<x>", "<x>zz", 1), "not a number"),
-])
-def test_malformed_commonroad_names_file_and_place(commonroad_dir, tmp_path, edit, msg):
-    src = sorted(commonroad_dir.glob("*.xml"))[0]
-    p = tmp_path / "bad.xml"
-    p.write_text(edit(src.read_text()))
-    with pytest.raises(CommonRoadError, match=msg) as e:
-        read_scene(p)
-    assert "bad.xml" in str(e.value)
 
 
 def test_malformed_csv_names_file_and_line(tmp_path):

@@ -377,6 +377,10 @@ def _declare(s, encoding):
 
 
 @pytest.mark.parametrize("edit, msg", [
+    (lambda s: s.replace('commonRoadVersion="2018b"', 'commonRoadVersion="2099z"'), "not supported"),
+    (lambda s: s.replace('timeStepSize="0.1"', 'timeStepSize="abc"'), "timeStepSize"),
+    (lambda s: s.replace("<velocity>", "<speed>", 1).replace("</velocity>", "</speed>", 1), "<velocity> is missing"),
+    (lambda s: s.replace("<x>", "<x>zz", 1), "not a number"),
     (lambda s: _nth(s, r"<x>[^<]*</x>", "<x>nan</x>", 1), "point 0 x is not a finite number"),
     (lambda s: _nth(s, r"<exact>[^<]*</exact>", "<exact>inf</exact>", 3), "is not a finite number"),
     (lambda s: _nth(s, r"<length>[^<]*</length>", "<length>-4.5</length>", 1), "length/width must be positive"),

@@ -17,7 +17,7 @@ from std_msgs.msg import Header
 
 from driving_intention.ros.convert import quat_of_yaw, sec_to_stamp
 from driving_intention.ros.launcher import Predictor
-from ros_util import Client, by_id, probs, topics
+from ros_util import Client, by_id, odometry, probs, topics
 
 pytestmark = pytest.mark.ros
 BASE = 1_000_000.0
@@ -295,7 +295,6 @@ def test_wrong_message_type_on_the_input_topic_is_reported(ros):
 
 
 def test_odometry_input_duplicates_and_bad_twists(ros):
-    from nav_msgs.msg import Odometry
     t = topics()
     with Predictor({**t, "input_type": "odometry", "input_qos": "reliable", "input_qos_depth": 100}) as node:
         node.wait_ready()
@@ -303,15 +302,7 @@ def test_odometry_input_duplicates_and_bad_twists(ros):
         c.wait_matched()
 
         def odom(vid, s, x0, lane, speed=12.0):
-            m = Odometry()
-            m.header.stamp = sec_to_stamp(BASE + s)
-            m.header.frame_id = "map"
-            m.child_frame_id = vid
-            m.pose.pose.position.x = x0 + 12.0 * s
-            m.pose.pose.position.y = lane_y(lane)
-            m.pose.pose.orientation = quat_of_yaw(0.0)
-            m.twist.twist.linear.x = speed
-            return m
+            return odometry(vid, BASE + s, x0 + 12.0 * s, lane, speed)
 
         stamps = np.round(np.arange(0, 7.01, 0.1), 1)
         for i, s in enumerate(stamps):
@@ -339,7 +330,9 @@ def test_sigkill_and_restart_mid_stream(ros):
     """The node is killed (SIGKILL) and restarted while the input goes on: subscribers never get a
     malformed answer, and the restarted node predicts again after 9 window steps (4 s of stamps)."""
     t = topics()
-    params = {**t, "input_qos": "reliable", "input_qos_depth": 100}
+    # a deep reader history: at 5 x real time a node slowed down by a busy machine must not lose
+    # input while it starts (that would be a QoS test, not a restart test)
+    params = {**t, "input_qos": "reliable", "input_qos_depth": 1000}
     c = Client(t)
     sent: dict = {}                    # stamp (s, rounded) -> ids
     k = 0

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from driving_intention.ros.launcher import REPO, Predictor, predictor_executable
-from ros_util import Client, by_id, probs, topics
+from ros_util import Client, by_id, odometry, probs, topics
 
 pytestmark = pytest.mark.ros
 BASE = 1_000_000.0    # stamps well away from zero (a zero stamp is rejected)
@@ -141,9 +141,6 @@ def test_node_equals_offline_scorer_on_a_recorded_scene(ros, commonroad_dir, tmp
 
 
 def test_odometry_input(ros):
-    from builtin_interfaces.msg import Time
-    from nav_msgs.msg import Odometry
-    from driving_intention.ros.convert import quat_of_yaw, sec_to_stamp
     t = topics()
     with Predictor({**t, "input_type": "odometry", "input_qos": "reliable"}) as node:
         node.wait_ready()
@@ -152,15 +149,7 @@ def test_odometry_input(ros):
         stamps = np.round(np.arange(0, 6.01, 0.1), 1)
         for s in stamps:
             for vid, x0, lane in (("car1", 10.0, 2), ("car2", 30.0, 3)):
-                m = Odometry()
-                m.header.stamp = sec_to_stamp(BASE + s)
-                m.header.frame_id = "map"
-                m.child_frame_id = vid
-                m.pose.pose.position.x = x0 + 12.0 * s
-                m.pose.pose.position.y = lane_y(lane)
-                m.pose.pose.orientation = quat_of_yaw(0.0)
-                m.twist.twist.linear.x = 12.0
-                c.publish(m)
+                c.publish(odometry(vid, BASE + s, x0 + 12.0 * s, lane))
             c.spin(0.005)
         ans = c.wait_answers(len(stamps))
         assert len(ans) >= len(stamps) - 1

@@ -98,23 +98,12 @@ def decode_tracked_array(buf) -> Decoded | None:
     flag_at = np.empty(n, dtype=np.int64)
     twist_at = np.empty(n, dtype=np.int64)
     tail_at = np.empty(n, dtype=np.int64)
-    unpack = _U32.unpack_from
     for i in range(n):
-        o = (o + 3) & ~3
-        if _BASE + o + 4 > end:
+        got = _string(buf, o, end)
+        if got is None:
             return None
-        (k,) = unpack(buf, _BASE + o)
-        o += 4
-        if k == 0 or _BASE + o + k > end:
-            return None
-        raw = buf[_BASE + o:_BASE + o + k]
-        if raw.find(b"\x00") != k - 1:
-            return None
-        try:
-            ids[i] = raw[:-1].decode("utf-8")
-        except UnicodeDecodeError:
-            return None
-        o = (o + k + 7) & ~7
+        ids[i], o = got
+        o = (o + 7) & ~7
         pose_at[i] = o
         o += _POSE_BYTES
         flag_at[i] = o

@@ -511,7 +511,12 @@ def main(argv=None) -> int:
             raise StartupError(f"unexpected {type(exc).__name__}: {exc}\n{traceback.format_exc()}") from None
         gc.collect()
         gc.freeze()        # the model, map and ROS objects of start-up: out of every later collection
-        rclpy.spin(node)
+        try:
+            if stop["sig"] is None:
+                rclpy.spin(node)
+        except Exception:  # noqa: BLE001 - a SIGTERM just before spinning began leaves a shut-down context
+            if stop["sig"] is None:
+                raise
     except StartupError as exc:
         print(f"predictor: start-up failed: {exc}", file=sys.stderr)
         code = 2
