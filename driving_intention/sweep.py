@@ -110,11 +110,12 @@ def experiments() -> dict:
 
 
 # ---------------------------------------------------------------------- cache keys
-# the modules whose code shapes a result (readers, lane map and model validation are left out: they
-# only accept or refuse input); `--fresh` ignores the cache altogether
-_SOURCES = ("features.py", "windows.py", "samples.py", "evaluation.py", "baselines.py",
-            "models/train.py", "models/continuous.py", "models/discrete.py", "models/scorer.py",
-            "models/decision.py")
+# the modules whose code shapes a result: the readers and the lane map (they make the tracks and the
+# lanes the features are measured against) up to the models and the metrics; `--fresh` ignores the
+# cache altogether
+_SOURCES = ("tracks.py", "datasets/commonroad.py", "datasets/ngsim_csv.py", "lanes.py", "features.py",
+            "windows.py", "samples.py", "evaluation.py", "baselines.py", "models/train.py",
+            "models/continuous.py", "models/discrete.py", "models/scorer.py", "models/decision.py")
 
 
 def _code_digest() -> str:
