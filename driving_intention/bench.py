@@ -350,7 +350,7 @@ def cmd_bench(a) -> int:
         if "node_cycle" in only:
             res["node_cycle"] = bench_node_cycle(a.quick)
         if "e2e" in only:
-            res["e2e"], mem = bench_e2e(a.quick)
+            res["e2e"], mem = bench_e2e(a.quick, n=getattr(a, "e2e_vehicles", 200))
             res["memory"] = mem
             res["rss_mb"] = mem["rss_mb"]
         if "training" in only:

@@ -246,6 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--json", required=True, type=Path)
     be.add_argument("--quick", action="store_true", help="reduced run (under 2 minutes)")
     be.add_argument("--only", action="append", help="run only these benchmarks")
+    be.add_argument("--e2e-vehicles", type=int, default=200, help="vehicles per message of the end-to-end run")
     be.set_defaults(func=_delegate("driving_intention.bench", "cmd_bench"))
 
     so = sub.add_parser("soak", help="long run of simulated traffic through the live predictor (RSS, vehicles, p99)")
