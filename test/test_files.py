@@ -212,6 +212,22 @@ def test_degenerate_lane_maps_are_refused(tmp_path, name, lanes, msg):
 
 
 @pytest.mark.parametrize("text, msg", [
+    ("format: nope\n", "'format'"),
+    ("format: driving_intention/lane_map\nversion: 7\nlanes: []\n", "version"),
+    ("format: driving_intention/lane_map\nversion: 1\nlanes: []\n", "non-empty"),
+    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,0],[1,0]]\n", "right_bound"),
+    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,0]]\n  right_bound: [[0,-3],[1,-3]]\n",
+     "at least 2"),
+    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,0],[9,0]]\n  right_bound: [[0,0],[9,0]]\n",
+     "coincide"),
+    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,-3],[9,-3]]\n  right_bound: [[0,0],[9,0]]\n",
+     "left bound lies to the right"),
+    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,0],[9,0]]\n  right_bound: [[0,-3],[9,-3]]\n  left: zz\n",
+     "not a lane"),
+    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,0],[x,0]]\n  right_bound: [[0,-3],[9,-3]]\n",
+     "not a list of"),
+    ("- just a list\n", "mapping"),
+    ("format: [unclosed\n", "not valid YAML"),
     ('{"version": 1, "lanes": []}', "'format' must be"),
     ('{"format": "driving_intention/lane_map", "version": "1", "lanes": []}', "unsupported lane map version"),
     ('{"format": "driving_intention/lane_map", "version": 1}', "'lanes' must be a non-empty list"),
@@ -221,7 +237,7 @@ def test_degenerate_lane_maps_are_refused(tmp_path, name, lanes, msg):
     ('{"lanes": ' + "[" * 50_000 + "]" * 50_000 + "}", "not valid YAML/JSON|nested|recursion"),
 ])
 def test_malformed_lane_map_files_are_refused(tmp_path, text, msg):
-    p = tmp_path / "bad.json"
+    p = tmp_path / ("bad.json" if text.startswith("{") else "bad.yaml")
     p.write_text(text)
     with pytest.raises(LaneMapError, match=msg):
         LaneMap.load(p)

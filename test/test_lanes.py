@@ -89,31 +89,6 @@ def test_yaml_round_trip(tmp_path):
     assert m2.locate([50], [-5]).lane[0] == 1
 
 
-@pytest.mark.parametrize("text, msg", [
-    ("format: nope\n", "'format'"),
-    ("format: driving_intention/lane_map\nversion: 7\nlanes: []\n", "version"),
-    ("format: driving_intention/lane_map\nversion: 1\nlanes: []\n", "non-empty"),
-    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,0],[1,0]]\n", "right_bound"),
-    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,0]]\n  right_bound: [[0,-3],[1,-3]]\n",
-     "at least 2"),
-    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,0],[9,0]]\n  right_bound: [[0,0],[9,0]]\n",
-     "coincide"),
-    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,-3],[9,-3]]\n  right_bound: [[0,0],[9,0]]\n",
-     "left bound lies to the right"),
-    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,0],[9,0]]\n  right_bound: [[0,-3],[9,-3]]\n  left: zz\n",
-     "not a lane"),
-    ("format: driving_intention/lane_map\nversion: 1\nlanes:\n- id: a\n  left_bound: [[0,0],[x,0]]\n  right_bound: [[0,-3],[9,-3]]\n",
-     "not a list of"),
-    ("- just a list\n", "mapping"),
-    ("format: [unclosed\n", "not valid YAML"),
-])
-def test_bad_lane_map_files_are_refused(tmp_path, text, msg):
-    p = tmp_path / "bad.yaml"
-    p.write_text(text)
-    with pytest.raises(LaneMapError, match=msg):
-        LaneMap.load(p)
-
-
 def test_missing_lane_map_file(tmp_path):
     with pytest.raises(LaneMapError, match="not found"):
         LaneMap.load(tmp_path / "none.yaml")
