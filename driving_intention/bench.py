@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .measure import percentile, rss_mb
+
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("DRIVING_INTENTION_DATA", REPO.parent / "shared" / "data"))
 
@@ -54,10 +56,6 @@ def machine() -> dict:
         pass
     info["OPENBLAS_CORETYPE"] = os.environ.get("OPENBLAS_CORETYPE")
     return info
-
-
-def _pct(a, q):
-    return float(np.percentile(np.asarray(a, float), q)) if len(a) else float("nan")
 
 
 # ---------------------------------------------------------------------- scoring
@@ -183,7 +181,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
             if k >= warm:
                 times.append(dt)
                 ok += int((ans.status == 0).sum())
-        row = {"n": n, "p50_ms": round(_pct(times, 50), 3), "p99_ms": round(_pct(times, 99), 3),
+        row = {"n": n, "p50_ms": round(percentile(times, 50), 3), "p99_ms": round(percentile(times, 99), 3),
                "max_ms": round(max(times), 3), "cycles": len(times), "predictions": ok,
                "model": model.meta.get("name")}
         out.append(row)
@@ -193,13 +191,6 @@ def bench_node_cycle(quick: bool) -> list[dict]:
 
 
 # ---------------------------------------------------------------------- e2e over DDS + memory
-def _rss_mb(pid: int) -> float:
-    for line in open(f"/proc/{pid}/status"):
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024.0
-    return float("nan")
-
-
 def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, dict]:
     from . import ros_env
     domain = ros_env.apply()
@@ -226,7 +217,7 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, d
     lat = []
     with Predictor(params, domain_id=domain) as node:
         node.wait_ready()
-        rss0 = _rss_mb(node.proc.pid)
+        rss0 = rss_mb(node.proc.pid)
         cli = rclpy.create_node(f"bench_client_{os.getpid()}")
 
         def on_answer(msg):
@@ -254,18 +245,18 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, d
             sent[(sec, nsec)] = time.perf_counter()
             pub.publish(raw)
             if k == int(10 * rate_hz):
-                rss_warm = _rss_mb(node.proc.pid)
+                rss_warm = rss_mb(node.proc.pid)
             if k % int(rate_hz * 30) == 0 and k:
-                print(f"e2e: {k}/{count} sent, {len(lat)} answered, p99 so far {_pct(lat, 99):.2f} ms", flush=True)
+                print(f"e2e: {k}/{count} sent, {len(lat)} answered, p99 so far {percentile(lat, 99):.2f} ms", flush=True)
         t_end = time.time() + 5
         while len(lat) < len(sent) and time.time() < t_end:
             rclpy.spin_once(cli, timeout_sec=0.05)
-        rss_end = _rss_mb(node.proc.pid)
+        rss_end = rss_mb(node.proc.pid)
         cli.destroy_node()
     rclpy.try_shutdown()
     e2e = {"n": n, "rate_hz": rate_hz, "duration_s": duration,
-           "measured": "publish of the serialized input -> answer received and deserialized by an rclpy subscriber", "p50_ms": round(_pct(lat, 50), 3),
-           "p99_ms": round(_pct(lat, 99), 3), "max_ms": round(max(lat), 3) if lat else None,
+           "measured": "publish of the serialized input -> answer received and deserialized by an rclpy subscriber", "p50_ms": round(percentile(lat, 50), 3),
+           "p99_ms": round(percentile(lat, 99), 3), "max_ms": round(max(lat), 3) if lat else None,
            "sent": len(sent), "answered": len(lat), "lost": len(sent) - len(lat)}
     mem = {"rss_mb_idle": round(rss0, 1), "rss_mb": round(rss_warm or rss_end, 1), "rss_mb_end": round(rss_end, 1),
            "per_vehicle_kb": round(((rss_warm or rss_end) - rss0) * 1024 / n, 1), "vehicles": n}

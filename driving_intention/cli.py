@@ -250,14 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     be.set_defaults(func=_delegate("driving_intention.bench", "cmd_bench"))
 
     so = sub.add_parser("soak", help="long run of simulated traffic through the live predictor (RSS, vehicles, p99)")
-    so.add_argument("--json", required=True, type=Path)
-    so.add_argument("--plot", type=Path, default=None, help="PNG (default: next to the JSON)")
-    so.add_argument("--messages", type=int, default=36_000, help="messages of 0.1 s of stamps (36,000 = 1 h)")
-    so.add_argument("--vehicles", type=int, default=200)
-    so.add_argument("--window", type=int, default=4, help="messages outstanding at most")
-    so.add_argument("--warmup", type=int, default=3000, help="messages before the RSS baseline")
-    so.add_argument("--seed", type=int, default=7)
-    so.add_argument("--sample-every", type=int, default=100)
+    from .soak import add_arguments as soak_arguments
+    soak_arguments(so)
     so.set_defaults(func=_delegate("driving_intention.soak", "cmd_soak"))
     return p
 

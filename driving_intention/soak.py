@@ -30,22 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from . import ros_env
+from .measure import percentile, rss_mb
 
 RSS_GROWTH_LIMIT_MB = 10.0
-
-
-def rss_mb(pid: int) -> float:
-    try:
-        for line in open(f"/proc/{pid}/status"):
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return float("nan")
-
-
-def _pct(a, q):
-    return float(np.percentile(a, q)) if len(a) else float("nan")
 
 
 def run_soak(messages: int = 36_000, vehicles: int = 200, window: int = 4, warmup: int = 3000, seed: int = 7,
@@ -191,8 +178,8 @@ def run_soak(messages: int = 36_000, vehicles: int = 200, window: int = 4, warmu
                            "wall_s": round(time.time() - t_start, 2), "rss_mb": round(rss_mb(pid), 2),
                            "tracked": int(diag.get("tracked_vehicles", -1)), "present": present_at[st_ns],
                            "cycle_ms_p99_diag": float(diag.get("cycle_ms_p99", "nan")),
-                           "latency_ms_p50": round(_pct(lat[lat_mark:], 50), 3),
-                           "latency_ms_p99": round(_pct(lat[lat_mark:], 99), 3), "answered": answered[0]}
+                           "latency_ms_p50": round(percentile(lat[lat_mark:], 50), 3),
+                           "latency_ms_p99": round(percentile(lat[lat_mark:], 99), 3), "answered": answered[0]}
                     lat_mark = len(lat)
                     samples.append(rec)
                     if progress and (k % (sample_every * 30) == 0 or k == messages - 1):
@@ -225,7 +212,7 @@ def run_soak(messages: int = 36_000, vehicles: int = 200, window: int = 4, warmu
 
     def window(a, keys, lo, hi):
         sel = a[(keys >= lo) & (keys < hi)] if a.size else a
-        return round(_pct(sel, 99), 3) if sel.size else None
+        return round(percentile(sel, 99), 3) if sel.size else None
 
     first_span, last_span = (warmup, warmup + span), (messages - span, messages)
     warm = [s for s in samples if s["k"] >= warmup]
@@ -246,9 +233,9 @@ def run_soak(messages: int = 36_000, vehicles: int = 200, window: int = 4, warmu
         # window is an upper bound of the cycles' own p99 there
         "cycle_ms_p99_start": window(dv, dk, *first_span), "cycle_ms_p99_end": window(dv, dk, *last_span),
         "latency_ms_p99_start": window(la, lk, *first_span), "latency_ms_p99_end": window(la, lk, *last_span),
-        "latency_ms_p50_start": round(_pct(la[(lk >= first_span[0]) & (lk < first_span[1])], 50), 3),
-        "latency_ms_p50_end": round(_pct(la[(lk >= last_span[0]) & (lk < last_span[1])], 50), 3),
-        "latency_ms_p99_overall": round(_pct(lat, 99), 3), "latency_ms_p50_overall": round(_pct(lat, 50), 3),
+        "latency_ms_p50_start": round(percentile(la[(lk >= first_span[0]) & (lk < first_span[1])], 50), 3),
+        "latency_ms_p50_end": round(percentile(la[(lk >= last_span[0]) & (lk < last_span[1])], 50), 3),
+        "latency_ms_p99_overall": round(percentile(lat, 99), 3), "latency_ms_p50_overall": round(percentile(lat, 50), 3),
         "sampled_answer_statuses": {"ok": int(statuses[0]), "insufficient_history": int(statuses[1]),
                                     "off_map": int(statuses[2]), "invalid_input": int(statuses[3])},
         "malformed_sampled_answers": bad_answers[0],
@@ -316,7 +303,7 @@ def cmd_soak(a) -> int:
 def add_arguments(p) -> None:
     p.add_argument("--json", required=True, type=Path)
     p.add_argument("--plot", type=Path, default=None, help="PNG (default: next to the JSON)")
-    p.add_argument("--messages", type=int, default=36_000, help="messages (0.1 s of stamps each)")
+    p.add_argument("--messages", type=int, default=36_000, help="messages of 0.1 s of stamps (36,000 = 1 h)")
     p.add_argument("--vehicles", type=int, default=200)
     p.add_argument("--window", type=int, default=4, help="messages outstanding at most")
     p.add_argument("--warmup", type=int, default=3000, help="messages before the RSS baseline")
