@@ -20,7 +20,7 @@ SKIP_DIRS = {".venv", "build", "install", "log", "out", ".cache", ".hypothesis",
 # a line that deliberately builds a non-loopback environment (negative tests) says so
 DELIBERATE = "ros_env: deliberate"
 # ROS executables of this project (and the ros2 CLI); a subprocess that starts one needs ros_env's environment
-ROS_EXE = re.compile(r"predictor_executable|feed_executable|\bros2\b|['\"/]predictor['\"]|['\"/]sumo_feed['\"]|"
+ROS_EXE = re.compile(r"installed_executable|predictor_executable|feed_executable|\bros2\b|['\"/]predictor['\"]|['\"/]sumo_feed['\"]|"
                      r"lib/driving_intention/")
 # deployment files, not harnesses: the system's own ROS environment applies (documented in the file)
 EXEMPT = {"launch/predictor.launch.py": "the ros2 launch file for deployments (environment of the system)"}
@@ -57,7 +57,8 @@ def _dotted(f) -> str:
     return ".".join(reversed(parts))
 
 
-def _uses_ros_env(node, names=("ros_env.apply", "ros_env.check", "ros_env.ros_environment")) -> bool:
+def _uses_ros_env(node, names=("ros_env.apply", "ros_env.check", "ros_env.startup_problem",
+                               "ros_env.ros_environment")) -> bool:
     return any(_dotted(c.func) in names for c in _calls(node))
 
 
@@ -158,8 +159,8 @@ def test_every_ros_start_in_python_goes_through_ros_env():
     for f in ("driving_intention/bench.py", "driving_intention/ros/replay.py", "driving_intention/ros/node.py",
               "driving_intention/ros/sumo_feed.py", "driving_intention/soak.py", "test/conftest.py"):
         assert (f, "rclpy.init") in found, f
-    for f in ("driving_intention/ros/launcher.py", "test/test_sumo.py"):
-        assert (f, "subprocess of a ROS executable") in found, f
+    # every process of an executable of this package starts in launcher.RosProcess (tests included)
+    assert ("driving_intention/ros/launcher.py", "subprocess of a ROS executable") in found
 
 
 def test_no_harness_sets_the_ros_environment_by_itself():
@@ -232,6 +233,10 @@ def test_ros_environment_and_check():
     assert "SUBNET" in ros_env.check({**env, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})   # ros_env: deliberate
     assert "STATIC_PEERS" in ros_env.check({**env, "ROS_STATIC_PEERS": "10.0.0.1"})        # ros_env: deliberate
     assert "not set" in ros_env.check({k: v for k, v in env.items() if k != "ROS_DOMAIN_ID"})
+    # executables refuse only when a harness asked for loopback (DRIVING_INTENTION_REQUIRE_LOOPBACK=1)
+    subnet = {**env, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}                             # ros_env: deliberate
+    assert "SUBNET" in ros_env.startup_problem(subnet) and ros_env.startup_problem(env) is None
+    assert ros_env.startup_problem({**subnet, "DRIVING_INTENTION_REQUIRE_LOOPBACK": "0"}) is None
     # this test process runs on its own domain, loopback only (conftest.py)
     assert ros_env.check() is None and os.environ["ROS_DOMAIN_ID"] != "0"
 

@@ -299,54 +299,14 @@ def test_malformed_folders_are_clear_errors(sim_dir, tmp_path):
 
 
 # ---------------------------------------------------------------------- the live feed over DDS
-def feed_executable() -> Path:
-    colcon = REPO / "install" / "driving_intention" / "lib" / "driving_intention" / "sumo_feed"
-    if colcon.exists():
-        return colcon
-    exe = Path(sys.prefix) / "bin" / "sumo_feed"
-    if exe.exists():
-        return exe
-    pytest.skip("no installed sumo_feed executable (run make setup)")
-
-
-class Feed:
-    """A sumo_feed process on this test run's domain, loopback only."""
-
-    def __init__(self, tmp_path: Path, params: dict, env: dict | None = None):
-        import yaml
-        name = f"sumo_feed_{time.monotonic_ns()}"
-        params_file = tmp_path / f"{name}.yaml"
-        params_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
-        args = [str(feed_executable()), "--ros-args", "--params-file", str(params_file)]
-        self.log_path = tmp_path / f"{name}.log"
-        self._log = open(self.log_path, "w")
-        env = env if env is not None else ros_env.ros_environment(int(os.environ["ROS_DOMAIN_ID"]))
-        self.proc = subprocess.Popen(args, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL)
-
-    def log(self) -> str:
-        return self.log_path.read_text()
-
-    def wait_for(self, text: str, timeout: float = 30.0) -> None:
-        deadline = time.time() + timeout
-        while time.time() < deadline:
-            if text in self.log():
-                return
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.05)
-        raise AssertionError(f"{text!r} not in the feed's log: {self.log()[-2000:]}")
-
-    def stop(self, sig=signal.SIGINT, timeout: float = 15.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
-        return self.proc.returncode
+def start_feed(tmp_path: Path, params: dict, env: dict | None = None):
+    """A running sumo_feed process on this test run's domain, loopback only (launcher.RosProcess)."""
+    from driving_intention.ros.launcher import RosProcess
+    try:
+        feed = RosProcess("sumo_feed", params, log_path=tmp_path / f"sumo_feed_{time.monotonic_ns()}.log", env=env)
+    except FileNotFoundError as exc:
+        pytest.skip(str(exc))
+    return feed.start()
 
 
 @pytest.mark.ros
@@ -369,9 +329,9 @@ def test_predictor_answers_the_live_feed(ros, tmp_path):
         while node.count_publishers(t["output_topic"]) == 0 and time.time() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
         # 12 s of simulated traffic at 3 x real time, after a 20 s warm-up that fills the road
-        feed = Feed(tmp_path, {"topic": t["input_topic"], "lane_map_topic": t["lane_map_topic"],
-                               "minutes": 0.2, "rate": 3.0, "warmup_s": 20.0, "seed": 4,
-                               "wait_for_subscribers": 1})
+        feed = start_feed(tmp_path, {"topic": t["input_topic"], "lane_map_topic": t["lane_map_topic"],
+                                     "minutes": 0.2, "rate": 3.0, "warmup_s": 20.0, "seed": 4,
+                                     "wait_for_subscribers": 1})
         try:
             deadline = time.time() + 60
             while feed.proc.poll() is None and time.time() < deadline:
@@ -408,8 +368,8 @@ def test_predictor_answers_the_live_feed(ros, tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_feed_stops_cleanly_on_a_signal(ros, tmp_path, sig):
     from ros_util import topics
-    feed = Feed(tmp_path, {"topic": topics()["input_topic"], "lane_map_topic": "", "publish_clock": False,
-                           "minutes": 10.0, "rate": 1.0})
+    feed = start_feed(tmp_path, {"topic": topics()["input_topic"], "lane_map_topic": "", "publish_clock": False,
+                                 "minutes": 10.0, "rate": 1.0})
     feed.wait_for("sumo_feed ready")
     time.sleep(0.5)
     rc = feed.stop(sig=sig)
@@ -422,7 +382,7 @@ def test_feed_stops_cleanly_on_a_signal(ros, tmp_path, sig):
 def test_feed_refuses_a_non_loopback_environment(tmp_path):
     env = ros_env.ros_environment(int(os.environ["ROS_DOMAIN_ID"]))
     env.pop("ROS_DOMAIN_ID")            # would share domain 0: refused before any ROS context starts
-    feed = Feed(tmp_path, {"minutes": 0.1}, env=env)
+    feed = start_feed(tmp_path, {"minutes": 0.1}, env=env)
     rc = feed.proc.wait(30)
     feed.stop()
     assert rc == 2 and "refusing to start" in feed.log() and "ROS_DOMAIN_ID is not set" in feed.log()
