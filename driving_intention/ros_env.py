@@ -58,6 +58,13 @@ def check(env: dict | None = None) -> str | None:
     return None
 
 
+def startup_problem(env: dict | None = None) -> str | None:
+    """What a ROS executable of this project says before ``rclpy.init``: `check()`'s message when a
+    harness asked for loopback only (``DRIVING_INTENTION_REQUIRE_LOOPBACK=1``) and did not get it."""
+    env = os.environ if env is None else env
+    return check(env) if env.get("DRIVING_INTENTION_REQUIRE_LOOPBACK") == "1" else None
+
+
 def shell_exports(domain_id: int | None = None) -> str:
     """``export`` lines of `ros_environment` for shell harnesses: ``eval "$(python3 -m driving_intention.ros_env)"``."""
     import shlex

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import gc
 import math
-import os
 import signal
 import sys
 import time
@@ -288,7 +287,7 @@ class PredictorNode(Node):
         try:
             ob = convert.odometry_to_obs(msg, p["odometry_length"], p["odometry_width"])
         except Exception as exc:  # noqa: BLE001
-            self._count_once("unreadable message", f"{type(exc).__name__}: {exc}")
+            self._count_once("unreadable message", f"unreadable message ({type(exc).__name__}: {exc})")
             return
         stamp, frame = ob[0], ob[1]
         tol = p["odometry_sync_tolerance_s"]
@@ -389,9 +388,8 @@ class PredictorNode(Node):
             text = " ".join(str(text).split())[:2000]
             self.get_logger().warning(f"{prefix}{text} (logged once per cause; counts in diagnostics)")
 
-    def _count_once(self, key: str, text: str, counted: bool = False) -> None:
-        if not counted:
-            self.predictor.rejections[key] += 1
+    def _count_once(self, key: str, text: str) -> None:
+        self.predictor.rejections[key] += 1
         self._log_once(key, text)
 
     def _publish_diagnostics(self, header: Header) -> None:
@@ -478,7 +476,7 @@ def params_file_problem(argv: list) -> str | None:
 
 def main(argv=None) -> int:
     argv = sys.argv if argv is None else argv
-    problem = ros_env.check() if os.environ.get("DRIVING_INTENTION_REQUIRE_LOOPBACK") == "1" else None
+    problem = ros_env.startup_problem()
     if problem:
         print(f"predictor: refusing to start: {problem}", file=sys.stderr)
         return 2

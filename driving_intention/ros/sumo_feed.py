@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import sys
 import tempfile
@@ -147,7 +146,7 @@ class SumoFeed(Node):
 
 def main(argv=None) -> int:
     argv = sys.argv if argv is None else argv
-    problem = ros_env.check() if os.environ.get("DRIVING_INTENTION_REQUIRE_LOOPBACK") == "1" else None
+    problem = ros_env.startup_problem()
     if problem:
         print(f"sumo_feed: refusing to start: {problem}", file=sys.stderr)
         return 2
