@@ -243,6 +243,8 @@ class OnlinePredictor:
             self._prior_weight = np.exp(s - s.max())
         self.region = RegionParams(**(self.cfg.region or model.meta.get("settings", {}).get("region") or {}))
         self.scorer = Scorer(model)
+        from .models.decision import context_columns
+        self._context = bool(context_columns(model))
         from .features import columns
         self.n_feat = len(columns(model.feature_set))
         span = (self.cfg.window_steps - 1) * self.cfg.step_s + self.cfg.step_s
@@ -289,7 +291,7 @@ class OnlinePredictor:
             rows = compute_rows(self.lane_map, st, self.model.feature_set, self.region)
             logb = self.scorer.log_emissions(rows.values)
             self._store_rows(stamp, slots, rows.values, logb, rows.lane)
-            logb_w, present, n_obs, n_int, first_lane = self._window_logb(stamp, slots)
+            logb_w, present, n_obs, n_int, first_lane, rows_w = self._window_logb(stamp, slots)
             lane = rows.lane
             on_map = lane >= 0
             # a change to a side is possible if the lane at the end or at the start of the window has a
@@ -298,7 +300,7 @@ class OnlinePredictor:
             fl_ok = first_lane >= 0
             hl = ~on_map | lm.has_left[np.maximum(lane, 0)] | (fl_ok & lm.has_left[np.maximum(first_lane, 0)])
             hr = ~on_map | lm.has_right[np.maximum(lane, 0)] | (fl_ok & lm.has_right[np.maximum(first_lane, 0)])
-            ll, prob, _ = self.scorer.decide_logb(logb_w, present, hl, hr)
+            ll, prob, _ = self.scorer.decide_logb(logb_w, present, hl, hr, rows=rows_w)
             if self._prior_weight is not None:
                 prob = prob * self._prior_weight[None, :]
                 with np.errstate(invalid="ignore", divide="ignore"):
@@ -534,7 +536,8 @@ class OnlinePredictor:
 
     def _window_logb(self, t: float, slots: np.ndarray):
         """Log-emissions of every vehicle's window steps: stored rows at the step times, or
-        interpolated between the stored rows around them, or missing (NaN)."""
+        interpolated between the stored rows around them, or missing (NaN); and the window's
+        feature rows alike when the decision reads context columns (else None)."""
         cfg = self.cfg
         T = self.table
         W = cfg.window_steps
@@ -574,10 +577,16 @@ class OnlinePredictor:
             w = (-dl[a, k] / (dr[a, k] - dl[a, k]))[:, None]
             logb[a, k] = self.scorer.log_emissions((1 - w) * r0 + w * r1)
         present = np.all(np.isfinite(logb), axis=(2, 3))
+        rows = None
+        if self._context:                                    # the decision reads feature rows too
+            rows = T.rows[sl, near]                                                   # (N, W, F)
+            if interp.any():
+                rows[a, k] = (1 - w) * r0 + w * r1
+            rows[~present] = np.nan
         lanes = np.where(observed, T.row_lane[sl, near], T.row_lane[sl, i0])
         first = np.argmax(present, axis=1)
         first_lane = np.where(present.any(axis=1), lanes[np.arange(N), first], -1).astype(np.int64)
-        return logb, present, (observed & present).sum(1), (interp & present).sum(1), first_lane
+        return logb, present, (observed & present).sum(1), (interp & present).sum(1), first_lane, rows
 
     def _intention(self, slots, prob, good) -> np.ndarray:
         best = np.where(good, np.nanargmax(np.where(good[:, None], prob, 0.0), axis=1), UNKNOWN)

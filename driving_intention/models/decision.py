@@ -16,6 +16,22 @@ as in the paper, simply that HMM's log-likelihood). Then, by ``IntentionModel.de
     (EVALUATION.md scores each horizon separately), which is what makes its probabilities
     calibrated for a horizon's mix of windows.
 
+    Optional *context*: ``context_columns`` (indices into the feature row, e.g. the speed v, with
+    ``context_names`` for the reader) whose values at each of the window's last ``context_steps``
+    steps the regression reads next to the evidence, standardised by the arrays
+    ``decision.ctx_mean`` / ``decision.ctx_scale`` and clipped to +-CTX_CLIP. A column the HMMs do
+    not model can still inform the decision this way (README: the speed level carries most of what
+    is known 2-3 s before a lane change on NGSIM). A missing step takes the mean of the window's
+    present steps. Then D = (C - n_keep) x len(suffix_steps) + len(context_columns) x context_steps.
+
+    Optional *MLP members* (``mlp_members`` = n > 0): n small neural networks (one hidden layer of
+    ReLU units, softmax output; arrays ``decision.mlp_in_mean`` / ``mlp_in_scale`` (D,) that
+    standardise the features, ``mlp_W1`` (n, H, D), ``mlp_b1`` (n, H), ``mlp_W2`` (n, 3, H),
+    ``mlp_b2`` (n, 3)) read the same features; the probabilities are the mean of the regression's
+    and the members' mean: p = (p_logistic + mean_i p_mlp_i) / 2. The networks find what a linear
+    read of the evidence misses (speed x lateral evidence, README), the regression keeps the
+    short horizons steady.
+
 Options of every type:
 
 ``topology_mask`` (bool) -- a vehicle on a lane with no left (right) neighbour in the driving
@@ -30,6 +46,7 @@ from .model import N_CLASSES, ModelError
 
 TYPES = ("bayes", "logistic")
 T_MAX = 64
+CTX_CLIP = 6.0      # context values beyond 6 standard deviations of the training windows count as 6
 
 
 def validate_decision(model) -> None:
@@ -46,7 +63,9 @@ def validate_decision(model) -> None:
         if (not isinstance(ks, list) or not ks
                 or not all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= T_MAX for k in ks)):
             raise ModelError(f"decision.suffix_steps must be a non-empty list of step counts, got {ks!r}")
+        _validate_context(model)
         D = n_features(model)
+        _validate_mlp(model, D)
         W = model.decision_arrays.get("W")
         b = model.decision_arrays.get("b")
         if W is None or b is None:
@@ -59,6 +78,107 @@ def validate_decision(model) -> None:
         if not (np.all(np.isfinite(W)) and np.all(np.isfinite(b))):
             raise ModelError("decision.W / decision.b have non-finite values")
         model.decision_arrays["W"], model.decision_arrays["b"] = W, b
+
+
+def _validate_context(model) -> None:
+    from ..features import columns as feature_columns
+
+    d = model.decision
+    cols = d.get("context_columns", [])
+    if not cols:
+        if "ctx_mean" in model.decision_arrays or "ctx_scale" in model.decision_arrays:
+            raise ModelError("decision.ctx_mean / ctx_scale given without decision.context_columns")
+        return
+    try:
+        n_feat = len(feature_columns(model.feature_set))
+    except ValueError as exc:
+        raise ModelError(str(exc)) from None
+    if (not isinstance(cols, list)
+            or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c < n_feat for c in cols)
+            or len(set(cols)) != len(cols)):
+        raise ModelError(f"decision.context_columns must be distinct column indices of the {n_feat} "
+                         f"feature columns, got {cols!r}")
+    k = d.get("context_steps")
+    if not (isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= T_MAX):
+        raise ModelError(f"decision.context_steps must be a step count in 1..{T_MAX}, got {k!r}")
+    for name in ("ctx_mean", "ctx_scale"):
+        a = model.decision_arrays.get(name)
+        if a is None:
+            raise ModelError(f"a decision with context columns needs the array decision.{name}")
+        a = np.asarray(a, dtype=np.float64)
+        if a.shape != (len(cols),) or not np.all(np.isfinite(a)):
+            raise ModelError(f"decision.{name} must be {len(cols)} finite numbers, got shape {a.shape}")
+        model.decision_arrays[name] = a
+    if np.any(model.decision_arrays["ctx_scale"] <= 0):
+        raise ModelError("decision.ctx_scale must be positive")
+
+
+MLP_ARRAYS = ("mlp_in_mean", "mlp_in_scale", "mlp_W1", "mlp_b1", "mlp_W2", "mlp_b2")
+
+
+def mlp_members(model) -> int:
+    return int(model.decision.get("mlp_members", 0) or 0) if model.decision.get("type") == "logistic" else 0
+
+
+def _validate_mlp(model, D: int) -> None:
+    n = model.decision.get("mlp_members", 0)
+    if not (isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= 16):
+        raise ModelError(f"decision.mlp_members must be an integer in 0..16, got {n!r}")
+    arrays = model.decision_arrays
+    if n == 0:
+        extra = [k for k in MLP_ARRAYS if k in arrays]
+        if extra:
+            raise ModelError(f"decision arrays {extra} given without decision.mlp_members")
+        return
+    missing = [k for k in MLP_ARRAYS if k not in arrays]
+    if missing:
+        raise ModelError(f"a decision with MLP members needs the arrays {['decision.' + k for k in missing]}")
+    a = {k: np.asarray(arrays[k], dtype=np.float64) for k in MLP_ARRAYS}
+    H = a["mlp_W1"].shape[1] if a["mlp_W1"].ndim == 3 else -1
+    want = {"mlp_in_mean": (D,), "mlp_in_scale": (D,), "mlp_W1": (n, H, D), "mlp_b1": (n, H),
+            "mlp_W2": (n, N_CLASSES, H), "mlp_b2": (n, N_CLASSES)}
+    for k in MLP_ARRAYS:
+        if H < 1 or a[k].shape != want[k]:
+            raise ModelError(f"decision.{k} has shape {a[k].shape}, expected {want[k]} "
+                             f"({n} members, D = {D} features)")
+        if not np.all(np.isfinite(a[k])):
+            raise ModelError(f"decision.{k} has non-finite values")
+    if np.any(a["mlp_in_scale"] <= 0):
+        raise ModelError("decision.mlp_in_scale must be positive")
+    arrays.update(a)
+
+
+def mlp_logits(model, f: np.ndarray) -> np.ndarray:
+    """(N, D) decision features -> (n_members, N, 3) output logits of the MLP members."""
+    A = model.decision_arrays
+    x = (f - A["mlp_in_mean"]) / A["mlp_in_scale"]
+    hidden = np.maximum(np.einsum("nd,mhd->mnh", x, A["mlp_W1"]) + A["mlp_b1"][:, None, :], 0.0)
+    return np.einsum("mnh,mch->mnc", hidden, A["mlp_W2"]) + A["mlp_b2"][:, None, :]
+
+
+def context_columns(model) -> list[int]:
+    """Feature-row columns the decision reads directly (empty: evidence only)."""
+    return [int(c) for c in model.decision.get("context_columns", [])] if model.decision.get("type") == "logistic" else []
+
+
+def context_features(model, rows: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """Window feature rows (N, T, F_all) -> (N, len(context_columns) x context_steps) standardised
+    context values, step-major; missing steps filled with the mean of the present ones."""
+    cols = context_columns(model)
+    N = rows.shape[0]
+    if not cols:
+        return np.zeros((N, 0))
+    k = int(model.decision["context_steps"])
+    rows = np.asarray(rows, dtype=np.float64)
+    if rows.shape[1] < k:
+        raise ValueError(f"the decision reads the last {k} steps of a window; got {rows.shape[1]}")
+    r = rows[:, -k:, :][:, :, cols]                                                      # (N, k, nc)
+    ok = np.asarray(present, bool)[:, -k:, None] & np.isfinite(r)
+    n = ok.sum(axis=1)                                                                   # (N, nc)
+    fill = np.where(n > 0, np.where(ok, r, 0.0).sum(axis=1) / np.maximum(n, 1), model.decision_arrays["ctx_mean"])
+    r = np.where(ok, r, fill[:, None, :])
+    z = (r - model.decision_arrays["ctx_mean"]) / model.decision_arrays["ctx_scale"]
+    return np.clip(z, -CTX_CLIP, CTX_CLIP).reshape(N, k * len(cols))
 
 
 def suffix_steps(model, T: int) -> list[int]:
@@ -76,7 +196,8 @@ def evidence_components(model) -> np.ndarray:
 
 
 def n_features(model) -> int:
-    return int(evidence_components(model).size * len(model.decision.get("suffix_steps", [])))
+    ev = int(evidence_components(model).size * len(model.decision.get("suffix_steps", [])))
+    return ev + len(model.decision.get("context_columns", [])) * int(model.decision.get("context_steps", 0) or 0)
 
 
 def log_softmax(z: np.ndarray) -> np.ndarray:
@@ -101,28 +222,41 @@ def class_loglik(model, ll: np.ndarray) -> np.ndarray:
     return out
 
 
-def features(model, ll_suffix: np.ndarray) -> np.ndarray:
-    """(N, C, nk) suffix log-likelihoods -> (N, D) evidence features of the logistic decision."""
+def features(model, ll_suffix: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
+    """(N, C, nk) suffix log-likelihoods (+ context_features) -> (N, D) features of the logistic
+    decision."""
     ref_idx = reference_components(model)
     ref = ll_suffix[:, ref_idx[0], :] if ref_idx.size == 1 else _lse(ll_suffix[:, ref_idx, :], 1) - np.log(ref_idx.size)
     ev = ll_suffix[:, evidence_components(model), :] - ref[:, None, :]
-    return ev.reshape(ev.shape[0], -1)
+    ev = ev.reshape(ev.shape[0], -1)
+    if context_columns(model):
+        if context is None:
+            raise ValueError("this model's decision reads feature rows (context columns): pass them")
+        ev = np.concatenate([ev, context], axis=1)
+    return ev
 
 
 def decide(model, ll_suffix: np.ndarray, has_left: np.ndarray | None = None,
-           has_right: np.ndarray | None = None) -> np.ndarray:
+           has_right: np.ndarray | None = None, context: np.ndarray | None = None) -> np.ndarray:
     """Probabilities (N, 3) in (left, right, keep) order from suffix log-likelihoods (N, C, nk).
 
     For ``bayes`` the last suffix is the whole window (nk = 1). Rows sum to 1 for finite input.
     """
     ll_suffix = np.asarray(ll_suffix, dtype=np.float64)
+    mask = model.decision.get("topology_mask", False) and has_left is not None and has_right is not None
+
+    def masked(z):
+        if mask:
+            z = z.copy()
+            z[..., ~np.asarray(has_left, bool), 0] = -np.inf
+            z[..., ~np.asarray(has_right, bool), 1] = -np.inf
+        return z
+
     if model.decision["type"] == "bayes":
         z = class_loglik(model, ll_suffix[:, :, -1]) + model.log_prior[None, :]
-    else:
-        f = features(model, ll_suffix)
-        z = f @ model.decision_arrays["W"].T + model.decision_arrays["b"][None, :]
-    if model.decision.get("topology_mask", False) and has_left is not None and has_right is not None:
-        z = z.copy()
-        z[~np.asarray(has_left, bool), 0] = -np.inf
-        z[~np.asarray(has_right, bool), 1] = -np.inf
-    return np.exp(log_softmax(z))
+        return np.exp(log_softmax(masked(z)))
+    f = features(model, ll_suffix, context)
+    p = np.exp(log_softmax(masked(f @ model.decision_arrays["W"].T + model.decision_arrays["b"][None, :])))
+    if mlp_members(model):
+        p = 0.5 * (p + np.exp(log_softmax(masked(mlp_logits(model, f)))).mean(axis=0))
+    return p

@@ -12,7 +12,8 @@ For a batch of windows X (N, T, F_all) of feature rows:
    marginalised out as an unobserved step of the chain;
 4. ``decide`` (models/decision.py): probabilities per window, from the log-likelihoods of the
    whole window or (logistic decision) of its last k steps for each k in the decision's
-   ``suffix_steps`` (earlier steps marginalised out).
+   ``suffix_steps`` (earlier steps marginalised out), plus the feature columns the decision reads
+   directly (``context_columns``).
 
 `Scorer.score` equals hmmlearn's ``score`` of the same model on the same complete window to
 floating-point accuracy (test/test_scorer.py checks 1e-8).
@@ -214,10 +215,13 @@ class Scorer:
                 res[rows, :, j] = self._forward_log(lb[rows, T - k:], self._start_after(T - k))
         return res
 
-    def decide_logb(self, logb: np.ndarray, present: np.ndarray | None = None, has_left=None, has_right=None):
+    def decide_logb(self, logb: np.ndarray, present: np.ndarray | None = None, has_left=None, has_right=None,
+                    rows: np.ndarray | None = None):
         """Class log-likelihoods (N, 3) and probabilities (N, 3) of windows given as log-emissions.
 
-        Rows without a usable step in the whole window (or in a suffix the decision reads) are NaN.
+        ``rows`` (N, T, F_all): the windows' feature rows, needed when the decision reads context
+        columns (``decision.context_columns``). Rows without a usable step in the whole window (or
+        in a suffix the decision reads) are NaN.
         """
         N, T = logb.shape[:2]
         ok = np.all(np.isfinite(logb), axis=(2, 3))
@@ -227,11 +231,16 @@ class Scorer:
         lls = self.suffix_loglik(logb, ok, ks)
         cll = dec.class_loglik(self.model, lls[:, :, ks.index(T)] if T in ks else self.forward(logb, ok))
         good = np.all(np.isfinite(lls), axis=(1, 2))
+        ctx = None
+        if dec.context_columns(self.model):
+            if rows is None:
+                raise ValueError("this model's decision reads feature rows (context columns): pass rows")
+            ctx = dec.context_features(self.model, rows, ok)
         prob = np.full((N, 3), np.nan)
         if good.any():
             hl = None if has_left is None else np.asarray(has_left, bool)[good]
             hr = None if has_right is None else np.asarray(has_right, bool)[good]
-            prob[good] = dec.decide(self.model, lls[good], hl, hr)
+            prob[good] = dec.decide(self.model, lls[good], hl, hr, None if ctx is None else ctx[good])
         cll[~good] = np.nan
         return cll, prob, ok.sum(axis=1)
 
@@ -254,7 +263,7 @@ class Scorer:
             pr = None if present is None else np.asarray(present)[a:b]
             hl = None if has_left is None else np.asarray(has_left)[a:b]
             hr = None if has_right is None else np.asarray(has_right)[a:b]
-            parts.append(self.decide_logb(logb, pr, hl, hr))
+            parts.append(self.decide_logb(logb, pr, hl, hr, rows=X[a:b]))
         if not parts or N == 0:
             return ScoreResult(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
         return ScoreResult(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),

@@ -21,6 +21,10 @@ Settings file (config/train/*.yaml), all keys optional::
     min_band_windows: 12          # a band with fewer training windows is merged into its neighbour
     decision: bayes               # bayes (softmax of ll + log-prior) | logistic (models/decision.py)
     suffix_steps: [9, 3, 1]       # logistic: window suffixes whose log-likelihoods it reads
+    decision_context: []          # logistic: feature columns it also reads directly, every step
+    decision_mlp: 0               # logistic: MLP members averaged with the regression (0 = none)
+    decision_mlp_hidden: 64       # ... hidden ReLU units of each
+    decision_mlp_alpha: 0.1       # ... their L2 penalty
     decision_C: 1.0               # logistic: inverse L2 strength, or auto (grouped inner CV)
     lc_weight: per_horizon        # logistic: weight of a lane-change window (per_horizon = 1/7)
     seed: 0
@@ -69,6 +73,10 @@ class TrainSettings:
     min_band_windows: int = 12
     decision: str = "bayes"
     suffix_steps: list = field(default_factory=lambda: [9, 3, 1])
+    decision_context: list = field(default_factory=list)
+    decision_mlp: int = 0
+    decision_mlp_hidden: int = 64
+    decision_mlp_alpha: float = 0.1
     decision_C: object = 1.0
     lc_weight: object = "per_horizon"
     seed: int = 0
@@ -143,6 +151,16 @@ class TrainSettings:
             need(isinstance(self.columns, list) and self.columns, "columns must be a non-empty list or null")
             bad = [c for c in self.columns if c not in cols]
             need(not bad, f"columns {bad} are not in {self.feature_set} ({', '.join(cols)})")
+        need(isinstance(self.decision_context, list) and all(c in cols for c in self.decision_context)
+             and len(set(self.decision_context)) == len(self.decision_context),
+             f"decision_context must be a list of distinct columns of {self.feature_set} ({', '.join(cols)})")
+        need(not self.decision_context or self.decision == "logistic", "decision_context needs decision: logistic")
+        for k, lo, hi in (("decision_mlp", 0, 16), ("decision_mlp_hidden", 1, 1024)):
+            v = getattr(self, k)
+            need(isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, f"{k} must be an integer in {lo}..{hi}, got {v!r}")
+        need(isinstance(self.decision_mlp_alpha, (int, float)) and not isinstance(self.decision_mlp_alpha, bool)
+             and self.decision_mlp_alpha >= 0, f"decision_mlp_alpha must be >= 0, got {self.decision_mlp_alpha!r}")
+        need(not self.decision_mlp or self.decision == "logistic", "decision_mlp needs decision: logistic")
         need(isinstance(self.region, dict), "region must be a mapping")
         try:
             self.region_params().validate()
@@ -215,17 +233,30 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
     from . import decision as dec
     from .scorer import Scorer
 
-    model.decision = {"type": "logistic", "topology_mask": bool(s.topology_mask),
-                      "suffix_steps": [int(k) for k in s.suffix_steps]}
-    sc = Scorer(model)
     X = samples.X
     N, T, F = X.shape
+    model.decision = {"type": "logistic", "topology_mask": bool(s.topology_mask),
+                      "suffix_steps": [int(k) for k in s.suffix_steps]}
+    model.decision_arrays = {}
+    if s.decision_context:
+        names = feature_columns(s.feature_set)
+        cols = [names.index(c) for c in s.decision_context]
+        vals = X[:, :, cols].reshape(-1, len(cols))
+        vals = vals[np.all(np.isfinite(vals), axis=1)]
+        if vals.shape[0] < 2:
+            raise ModelError("no finite training values of the decision's context columns")
+        sd = vals.std(axis=0)
+        model.decision.update({"context_columns": cols, "context_names": list(s.decision_context),
+                               "context_steps": int(T)})
+        model.decision_arrays = {"ctx_mean": vals.mean(axis=0), "ctx_scale": np.where(sd > 1e-6, sd, 1.0)}
+    sc = Scorer(model)
     feats = []
     for a in range(0, N, 4096):
         b = min(N, a + 4096)
         logb = sc.log_emissions(X[a:b].reshape(-1, F)).reshape(b - a, T, sc.C, sc.Q)
         ok = np.all(np.isfinite(logb), axis=(2, 3))
-        feats.append(dec.features(model, sc.suffix_loglik(logb, ok, dec.suffix_steps(model, T))))
+        ctx = dec.context_features(model, X[a:b], ok)
+        feats.append(dec.features(model, sc.suffix_loglik(logb, ok, dec.suffix_steps(model, T)), ctx))
     f = np.concatenate(feats)
     n_h = len(HORIZONS_S)
     w_lc = 1.0 / n_h if s.lc_weight == "per_horizon" else float(s.lc_weight)
@@ -248,8 +279,47 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
     bs[lr.classes_] = lr.intercept_ if len(lr.classes_) > 2 else np.r_[-lr.intercept_, lr.intercept_]
     W = Ws / sd[None, :]
     b = bs - W @ mu
-    model.decision_arrays = {"W": W, "b": b}
+    model.decision_arrays.update({"W": W, "b": b})
+    if s.decision_mlp:
+        fit_mlp_members(model, fz, mu, sd, samples.y, weight, s)
     model.validate()
+
+
+def fit_mlp_members(model: IntentionModel, fz, mu, sd, y, weight, s: TrainSettings) -> list:
+    """The decision's MLP members (scikit-learn MLPClassifier, one ReLU layer, seeds seed + i) on the
+    standardised decision features; their weights become plain arrays for the numpy runtime.
+    Returns the fitted scikit-learn models (for the test that the runtime equals them)."""
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.neural_network import MLPClassifier
+
+    n, H, D = s.decision_mlp, s.decision_mlp_hidden, fz.shape[1]
+    W1, b1 = np.zeros((n, H, D)), np.zeros((n, H))
+    W2, b2 = np.zeros((n, 3, H)), np.full((n, 3), -30.0)
+    iters, fitted = [], []
+    for i in range(n):
+        m = MLPClassifier(hidden_layer_sizes=(H,), activation="relu", alpha=float(s.decision_mlp_alpha),
+                          max_iter=800, random_state=s.seed + i)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            m.fit(fz, y, sample_weight=weight)
+        W1[i], b1[i] = m.coefs_[0].T, m.intercepts_[0]
+        cls = np.asarray(m.classes_, dtype=np.int64)
+        if cls.size > 2:
+            W2[i, cls], b2[i, cls] = m.coefs_[1].T, m.intercepts_[1]
+        else:                              # two classes: one logistic output for classes_[1]
+            W2[i, cls[1]], b2[i, cls[1]] = m.coefs_[1][:, 0], m.intercepts_[1][0]
+            b2[i, cls[0]] = 0.0
+        iters.append(int(m.n_iter_))
+        fitted.append(m)
+    model.decision["mlp_members"] = int(n)
+    model.decision_arrays.update({"mlp_in_mean": np.asarray(mu, float), "mlp_in_scale": np.asarray(sd, float),
+                                  "mlp_W1": W1, "mlp_b1": b1, "mlp_W2": W2, "mlp_b2": b2})
+    model.meta.setdefault("decision_fit", {}).update({"mlp_members": int(n), "mlp_hidden": int(H),
+                                                      "mlp_alpha": float(s.decision_mlp_alpha),
+                                                      "mlp_iterations": iters})
+    return fitted
 
 
 C_GRID = (0.1, 1.0, 10.0, 100.0, 1000.0)

@@ -1,0 +1,165 @@
+"""The logistic decision's context columns: feature columns (e.g. the speed v) the decision reads at
+every window step next to the HMM evidence (models/decision.py)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from driving_intention.models import ModelError, load_model, save_model
+from driving_intention.models import decision as dec
+from driving_intention.models.scorer import Scorer
+from driving_intention.models.train import SettingsError, TrainSettings, train
+from driving_intention.samples import KEEP
+
+from helpers import synthetic_samples
+
+
+def _samples():
+    """Lane changers drive slower than lane keepers; the HMMs see only theta, d1, d2."""
+    s = synthetic_samples(n_per_class=40, seed=3)
+    rng = np.random.default_rng(5)
+    v = np.where(s.y == KEEP, 17.0, 12.0)[:, None] + rng.normal(0, 1.0, (len(s), 9))
+    s.X[:, :, 0] = v
+    return s
+
+
+def _settings(**kw):
+    base = dict(kind="continuous", states=2, mixtures=1, columns=["theta", "d1", "d2"], decision="logistic",
+                suffix_steps=[9, 1], decision_C=1.0, lc_weight=1.0, n_iter=5, n_jobs=1, seed=0)
+    base.update(kw)
+    return TrainSettings(**base).validate()
+
+
+@pytest.fixture(scope="module")
+def models():
+    s = _samples()
+    return s, train(s, _settings(decision_context=["v"])), train(s, _settings())
+
+
+def test_context_model_records_its_columns_and_reads_the_speed(models):
+    s, ctx, plain = models
+    assert ctx.decision["context_columns"] == [0] and ctx.decision["context_names"] == ["v"]
+    assert ctx.decision["context_steps"] == 9
+    assert ctx.decision_arrays["W"].shape == (3, dec.n_features(plain) + 9)
+    # same windows, only the speed changed: the context model's answer moves, the plain one's does not
+    w = s.X[s.y == KEEP][:20].copy()
+    slow = w.copy()
+    slow[:, :, 0] = 10.0
+    p_ctx, p_ctx_slow = Scorer(ctx).score(w).prob, Scorer(ctx).score(slow).prob
+    p_plain, p_plain_slow = Scorer(plain).score(w).prob, Scorer(plain).score(slow).prob
+    np.testing.assert_allclose(p_plain, p_plain_slow)
+    assert np.all(p_ctx_slow[:, KEEP] < p_ctx[:, KEEP])
+    np.testing.assert_allclose(p_ctx.sum(axis=1), 1.0, atol=1e-12)
+
+
+def test_context_helps_where_the_speed_carries_the_class(models):
+    s, ctx, plain = models
+    test = _samples()                      # same generator: the speed separates the classes
+    test.X[:, :, 1:] = test.X[::-1, :, 1:]  # lateral motion scrambled: only v is left to tell
+    y = test.y                             # the labels still follow v
+    acc = lambda m: float(np.mean(Scorer(m).score(test.X).prob.argmax(1) == y))  # noqa: E731
+    keep_vs_change = lambda m: float(np.mean((Scorer(m).score(test.X).prob.argmax(1) == KEEP) == (y == KEEP)))  # noqa: E731
+    assert keep_vs_change(ctx) > 0.9
+    assert keep_vs_change(ctx) > keep_vs_change(plain) + 0.2
+    assert acc(ctx) > acc(plain)
+
+
+def test_missing_steps_take_the_mean_of_the_present_ones(models):
+    _, ctx, _ = models
+    rows = np.tile(np.array([14.0, 0.0, 1.8, 1.8])[None, None, :], (2, 9, 1))
+    rows[0, :, 0] = np.arange(9) + 10.0
+    present = np.ones((2, 9), bool)
+    present[0, [2, 5]] = False
+    rows[0, [2, 5]] = np.nan
+    z = dec.context_features(ctx, rows, present)
+    m, sd = ctx.decision_arrays["ctx_mean"][0], ctx.decision_arrays["ctx_scale"][0]
+    v = np.arange(9) + 10.0
+    filled = v.copy()
+    filled[[2, 5]] = np.delete(v, [2, 5]).mean()
+    np.testing.assert_allclose(z[0], np.clip((filled - m) / sd, -dec.CTX_CLIP, dec.CTX_CLIP))
+    np.testing.assert_allclose(z[1], np.clip((14.0 - m) / sd, -dec.CTX_CLIP, dec.CTX_CLIP))
+    # an absurd speed is clipped, not extrapolated
+    rows[1, :, 0] = 1e6
+    assert np.all(dec.context_features(ctx, rows, present)[1] == dec.CTX_CLIP)
+
+
+def test_scoring_a_context_model_without_rows_is_an_error(models):
+    s, ctx, _ = models
+    sc = Scorer(ctx)
+    N, T, F = 4, 9, s.X.shape[2]
+    logb = sc.log_emissions(s.X[:N].reshape(-1, F)).reshape(N, T, sc.C, sc.Q)
+    with pytest.raises(ValueError, match="context columns"):
+        sc.decide_logb(logb)
+    _, p, _ = sc.decide_logb(logb, rows=s.X[:N])
+    np.testing.assert_allclose(p, sc.score(s.X[:N]).prob)
+
+
+def test_round_trip_and_broken_context_is_refused(models, tmp_path):
+    s, ctx, _ = models
+    back = load_model(save_model(ctx, tmp_path / "ctx.npz"))
+    np.testing.assert_array_equal(Scorer(back).score(s.X).prob, Scorer(ctx).score(s.X).prob)
+    import copy
+    for change, msg in [
+        (lambda m: m.decision.update(context_columns=[7]), "context_columns"),
+        (lambda m: m.decision.update(context_columns=[0, 0]), "context_columns"),
+        (lambda m: m.decision.update(context_steps=0), "context_steps"),
+        (lambda m: m.decision_arrays.update(ctx_scale=np.array([-1.0])), "ctx_scale"),
+        (lambda m: m.decision_arrays.update(ctx_mean=np.array([np.nan])), "ctx_mean"),
+        (lambda m: m.decision_arrays.pop("ctx_mean"), "ctx_mean"),
+    ]:
+        bad = copy.deepcopy(ctx)
+        change(bad)
+        with pytest.raises(ModelError, match=msg):
+            bad.validate()
+
+
+def test_settings_refuse_unknown_context_columns():
+    with pytest.raises(SettingsError, match="decision_context"):
+        _settings(decision_context=["speed"])
+    with pytest.raises(SettingsError, match="decision_context"):
+        _settings(decision="bayes", decision_context=["v"])
+
+
+def test_mlp_members_at_runtime_equal_scikit_learn(rng):
+    from types import SimpleNamespace
+
+    from driving_intention.models.train import fit_mlp_members
+
+    f = rng.normal(0, 1, (300, 5))
+    y = np.where(f[:, 0] + 0.5 * f[:, 1] ** 2 > 1, 0, np.where(f[:, 2] > 0.8, 1, 2))
+    mu, sd = f.mean(0), f.std(0)
+    fz = (f - mu) / sd
+    holder = SimpleNamespace(decision={"type": "logistic"}, decision_arrays={}, meta={})
+    fitted = fit_mlp_members(holder, fz, mu, sd, y, np.ones(len(y)),
+                             TrainSettings(decision="logistic", decision_mlp=2, decision_mlp_hidden=8))
+    assert holder.decision["mlp_members"] == 2 and len(fitted) == 2
+    logits = dec.mlp_logits(holder, f)
+    for i, m in enumerate(fitted):
+        np.testing.assert_allclose(np.exp(dec.log_softmax(logits[i])), m.predict_proba(fz), atol=1e-10)
+    # two classes only: the single logistic output becomes two logits, the third class gets ~0
+    y2 = np.where(y == 1, 2, y)
+    holder2 = SimpleNamespace(decision={"type": "logistic"}, decision_arrays={}, meta={})
+    (m2,) = fit_mlp_members(holder2, fz, mu, sd, y2, np.ones(len(y)),
+                            TrainSettings(decision="logistic", decision_mlp=1, decision_mlp_hidden=8))
+    p = np.exp(dec.log_softmax(dec.mlp_logits(holder2, f)[0]))
+    np.testing.assert_allclose(p[:, [0, 2]], m2.predict_proba(fz), atol=1e-10)
+    assert np.all(p[:, 1] < 1e-9)
+
+
+def test_context_model_with_mlp_members(models, tmp_path):
+    s, _, _ = models
+    m = train(s, _settings(decision_context=["v"], decision_mlp=2, decision_mlp_hidden=8))
+    assert m.decision["mlp_members"] == 2
+    p = Scorer(m).score(s.X).prob
+    np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-12)
+    back = load_model(save_model(m, tmp_path / "mlp.npz"))
+    np.testing.assert_array_equal(Scorer(back).score(s.X).prob, p)
+    import copy
+    for change, msg in [(lambda d: d.decision_arrays.pop("mlp_W2"), "mlp_W2"),
+                        (lambda d: d.decision_arrays.update(mlp_b1=np.zeros((2, 3))), "mlp_b1 has shape"),
+                        (lambda d: d.decision.update(mlp_members=-1), "mlp_members"),
+                        (lambda d: d.decision.update(mlp_members=0), "without decision.mlp_members")]:
+        bad = copy.deepcopy(m)
+        change(bad)
+        with pytest.raises(ModelError, match=msg):
+            bad.validate()
