@@ -5,10 +5,11 @@ PY := $(VENV)/bin/python
 DATA ?= ../shared/data
 OUT ?= out
 
-.PHONY: setup demo test clean default-model
+.PHONY: setup demo test clean default-model portable-model
 
-# The bundled default model (config/models/default.npz): trained on all shared data.
+# The bundled models (config/models/default.npz, portable.npz): trained on all shared data.
 DEFAULT_CONFIG ?= config/train/default.yaml
+PORTABLE_CONFIG ?= config/train/portable.yaml
 
 setup:
 	@./scripts/setup.sh
@@ -25,3 +26,7 @@ clean:
 default-model: setup
 	.venv/bin/driving-intention train --data $(DATA)/ngsim_us101_vehicles --data $(DATA)/ngsim_us101_commonroad \
 		--config $(DEFAULT_CONFIG) --out config/models/default.npz
+
+portable-model: setup
+	.venv/bin/driving-intention train --data $(DATA)/ngsim_us101_vehicles --data $(DATA)/ngsim_us101_commonroad \
+		--config $(PORTABLE_CONFIG) --out config/models/portable.npz

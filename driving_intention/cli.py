@@ -239,7 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--out", type=Path, default=Path("out/demo"))
     dm.add_argument("--minutes", type=float, default=3.0)
     dm.add_argument("--seed", type=int, default=1)
-    dm.add_argument("--model", type=Path, default=None, help="model file (default: the bundled model)")
+    dm.add_argument("--model", type=Path, default=None,
+                    help="model file (default: the bundled portable model, config/models/portable.npz)")
     dm.set_defaults(func=_delegate("driving_intention.demo", "cmd_demo"))
 
     be = sub.add_parser("bench", help="performance benchmarks (scoring, node cycle, DDS, training, replay, memory)")
@@ -262,8 +263,9 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     if getattr(a, "model", "unset") is None:
-        from .paths import default_model_path
-        a.model = default_model_path()
+        from .paths import default_model_path, portable_model_path
+        # the demo's simulated traffic needs the model without the NGSIM speed levels (README)
+        a.model = portable_model_path() if a.cmd == "demo" else default_model_path()
     try:
         return a.func(a)
     except KeyboardInterrupt:

@@ -3,7 +3,9 @@
 1. simulate a few minutes of highway traffic with Eclipse SUMO (simulate.py; no external data);
 2. write it as a self-contained rosbag2 (ros/bag.py);
 3. replay the bag through the installed ``predictor`` node over DDS on loopback (ros/replay.py),
-   with the bundled default model, and score every answer with EVALUATION.md;
+   with the bundled *portable* model (config/models/portable.npz: the default predictor without the
+   speed v, whose NGSIM levels do not carry over to SUMO's free-flowing traffic; README), and
+   score every answer with EVALUATION.md;
 4. print a summary (vehicles, lane changes, messages, predictions, scores per prediction time) and
    write plots: scores vs prediction time, confusion matrices, reliability diagram, and the
    probabilities the node published for a few vehicles around their lane changes.
@@ -25,7 +27,7 @@ def _say(text: str) -> None:
 def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | None = None) -> int:
     from .datasets.rosbag import NS
     from .evaluation import format_table, plot_report, write_json
-    from .paths import default_model_path
+    from .paths import portable_model_path
     from .ros.bag import write_bag
     from .ros.replay import replay_bag
     from .samples import LEFT, label_series
@@ -34,7 +36,7 @@ def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | 
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    model_path = Path(model_path) if model_path else default_model_path()
+    model_path = Path(model_path) if model_path else portable_model_path()
     t0 = time.time()
     _say(f"1/3 simulating {minutes:g} min of highway traffic with SUMO (seed {seed}) ...")
     sim = out / "sim"
@@ -63,7 +65,7 @@ def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | 
     f = res.facts
     rep = res.report
     write_json(rep, out / "replay.json")
-    plots = plot_report(rep, out / "plots", title=f"default model on simulated traffic ({minutes:g} min, seed {seed})")
+    plots = plot_report(rep, out / "plots", title=f"{model_path.stem} model on simulated traffic ({minutes:g} min, seed {seed})")
     plots.append(plot_timelines(res, scene, events, out / "plots" / "timelines.png", NS))
     mp = f["messages_published"]
     print()

@@ -11,7 +11,8 @@ from functools import lru_cache
 from pathlib import Path
 
 PACKAGE = "driving_intention"
-DEFAULT_MODEL = "models/default.npz"
+DEFAULT_MODEL = "models/default.npz"          # best on the shared NGSIM data (reads the speed v)
+PORTABLE_MODEL = "models/portable.npz"        # without v: for other roads and simulated traffic
 DEFAULT_PARAMS = "predictor.yaml"
 
 
@@ -37,6 +38,10 @@ def config_file(rel: str) -> Path:
 
 def default_model_path() -> Path:
     return config_file(DEFAULT_MODEL)
+
+
+def portable_model_path() -> Path:
+    return config_file(PORTABLE_MODEL)
 
 
 def resolve(path: str | Path) -> Path:

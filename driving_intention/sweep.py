@@ -43,7 +43,7 @@ def default_run():
     import yaml
     cfg = yaml.safe_load(config_file("train/default.yaml").read_text())
     cfg.pop("name", None)
-    return {"label": "default predictor (HMM bands + logistic decision)", "type": "hmm", "config": cfg}
+    return {"label": "default predictor (HMM bands + decision with v)", "type": "hmm", "config": cfg}
 
 
 def _with_context(target_columns: list) -> list:
@@ -65,9 +65,11 @@ def _ablation() -> list[dict]:
         _hmm("4 + evidence of the last 1.5 s and last step", **{**logistic, "suffix_steps": d["suffix_steps"]}),
         _hmm("5 + one HMM per prediction-time band", **{**logistic, "suffix_steps": d["suffix_steps"],
                                                         "bands": d["bands"], "min_band_windows": d["min_band_windows"]}),
-        _hmm("6 + topology mask (= default)", **{**logistic, "suffix_steps": d["suffix_steps"], "bands": d["bands"],
-                                                 "min_band_windows": d["min_band_windows"], "topology_mask": True}),
-        _hmm("7 default with the speed v kept", **{**d, "columns": None}),
+        _hmm("6 + topology mask (= portable)", **{**logistic, "suffix_steps": d["suffix_steps"], "bands": d["bands"],
+                                                  "min_band_windows": d["min_band_windows"], "topology_mask": True}),
+        _hmm("7 + the decision reads the speed v", **{**d, "decision_mlp": 0}),
+        _hmm("8 + three MLP members in the decision (= default)", **d),
+        _hmm("9 default with v in the HMMs too", **{**d, "columns": None}),
     ]
 
 

@@ -1,9 +1,10 @@
 # The bundled default predictor (make default-model): HMMs per intention and band of prediction
-# times, read through a calibrated logistic decision. See README "Prediction quality".
+# times, read through a calibrated decision (logistic regression + MLP members) that also reads the
+# speed v. See README "Prediction quality".
 name: default
 kind: continuous
 feature_set: target.v2          # v, theta, d1, d2 + lateral speed vlat
-columns: [theta, d1, d2, vlat]  # not the speed v: it does not transfer between roads (README)
+columns: [theta, d1, d2, vlat]  # the HMMs model the lateral motion only
 states: 2
 mixtures: 1
 bands: [[0.0], [0.5], [1.0], [1.5], [2.0], [2.5], [3.0]]
@@ -15,6 +16,12 @@ var_floor: 0.01
 decision: logistic
 suffix_steps: [9, 3, 1]         # evidence of the whole window, its last 1.5 s and its last step
 decision_C: auto                # chosen by grouped inner cross-validation
+decision_context: [v]           # the decision also reads the speed at every step: the level of v is
+                                # most of what is known 2-3 s ahead on NGSIM, but it is road-specific
+                                # (README; config/train/portable.yaml leaves it out)
+decision_mlp: 3                 # + three small MLPs on the same features, averaged with the regression
+decision_mlp_hidden: 64
+decision_mlp_alpha: 0.1
 lc_weight: 1.0
 topology_mask: true
 priors: empirical
