@@ -103,6 +103,7 @@ def test_round_trip_and_broken_context_is_refused(models, tmp_path):
         (lambda m: m.decision.update(context_columns=[7]), "context_columns"),
         (lambda m: m.decision.update(context_columns=[0, 0]), "context_columns"),
         (lambda m: m.decision.update(context_steps=0), "context_steps"),
+        (lambda m: m.decision.update(context_names=["theta"]), "context_names"),
         (lambda m: m.decision_arrays.update(ctx_scale=np.array([-1.0])), "ctx_scale"),
         (lambda m: m.decision_arrays.update(ctx_mean=np.array([np.nan])), "ctx_mean"),
         (lambda m: m.decision_arrays.pop("ctx_mean"), "ctx_mean"),

@@ -98,6 +98,9 @@ def _validate_context(model) -> None:
             or len(set(cols)) != len(cols)):
         raise ModelError(f"decision.context_columns must be distinct column indices of the {n_feat} "
                          f"feature columns, got {cols!r}")
+    names = d.get("context_names")
+    if names is not None and names != [feature_columns(model.feature_set)[c] for c in cols]:
+        raise ModelError(f"decision.context_names {names!r} are not the columns {cols} of {model.feature_set}")
     k = d.get("context_steps")
     if not (isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= T_MAX):
         raise ModelError(f"decision.context_steps must be a step count in 1..{T_MAX}, got {k!r}")
