@@ -154,9 +154,16 @@ def _validate_mlp(model, D: int) -> None:
 def mlp_logits(model, f: np.ndarray) -> np.ndarray:
     """(N, D) decision features -> (n_members, N, 3) output logits of the MLP members."""
     A = model.decision_arrays
+    W1 = A["mlp_W1"]
+    n, H, D = W1.shape
+    cache = model.__dict__.setdefault("_mlp_cache", {})
+    if cache.get("key") is not W1:           # the layers as two BLAS products, built once per model
+        cache.update(key=W1, W1=np.ascontiguousarray(W1.reshape(n * H, D).T), b1=A["mlp_b1"].reshape(-1),
+                     W2=np.ascontiguousarray(np.swapaxes(A["mlp_W2"], 1, 2)))
     x = (f - A["mlp_in_mean"]) / A["mlp_in_scale"]
-    hidden = np.maximum(np.einsum("nd,mhd->mnh", x, A["mlp_W1"]) + A["mlp_b1"][:, None, :], 0.0)
-    return np.einsum("mnh,mch->mnc", hidden, A["mlp_W2"]) + A["mlp_b2"][:, None, :]
+    hidden = np.maximum(x @ cache["W1"] + cache["b1"], 0.0)                          # (N, n H)
+    hidden = np.ascontiguousarray(hidden.reshape(-1, n, H).transpose(1, 0, 2))       # (n, N, H)
+    return hidden @ cache["W2"] + A["mlp_b2"][:, None, :]
 
 
 def context_columns(model) -> list[int]:
