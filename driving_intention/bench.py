@@ -152,41 +152,52 @@ def bench_node_cycle(quick: bool) -> list[dict]:
 
     from .lanes import LaneMap
     from .models import load_model
-    from .online import OnlinePredictor
-    from .paths import config_file, default_model_path
+    from .online import OnlinePredictor, limit_blas_threads
+    from .paths import config_file, default_model_path, portable_model_path
     from builtin_interfaces.msg import Time
     from rclpy.serialization import serialize_message
 
     from .ros.cdr import decode_tracked_array
     from .ros.convert import answer_to_msg
 
-    model = load_model(default_model_path())
+    blas = limit_blas_threads(1)             # as the node does
     lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
+    # side by side, message by message in alternating order: the default and the portable model
+    # (the same HMMs and evidence without v, MLP members and context: what the decision costs)
+    names = {"default": default_model_path(), "portable": portable_model_path()}
+    model = load_model(names["default"])
     out = []
     warm, meas = 60, (150 if quick else 600)
     for n in (10, 50, 200):
         # the node's path: the serialized message as the raw subscription hands it over (ros/cdr.py)
         msgs = [serialize_message(m) for m in _messages(n, warm + meas)]
-        op = OnlinePredictor(load_model(default_model_path()), lm)
-        times = []
+        ops = {k: OnlinePredictor(load_model(p), lm) for k, p in names.items()}
+        times = {k: [] for k in names}
         ok = 0
         for k, raw in enumerate(msgs):
-            t0 = time.perf_counter()
-            dec = decode_tracked_array(raw)
-            if dec is None:
-                raise RuntimeError("bench messages must take the node's fast path")
-            ans = op.update(dec.stamp, dec.batch)
-            answer_to_msg(ans, Header(stamp=Time(sec=dec.sec, nanosec=dec.nanosec), frame_id="map"), "bench")
-            dt = (time.perf_counter() - t0) * 1e3
-            if k >= warm:
-                times.append(dt)
-                ok += int((ans.status == 0).sum())
-        row = {"n": n, "p50_ms": round(percentile(times, 50), 3), "p99_ms": round(percentile(times, 99), 3),
-               "max_ms": round(max(times), 3), "cycles": len(times), "predictions": ok,
-               "model": model.meta.get("name")}
+            for name in (names if k % 2 == 0 else list(names)[::-1]):
+                t0 = time.perf_counter()
+                dec = decode_tracked_array(raw)
+                if dec is None:
+                    raise RuntimeError("bench messages must take the node's fast path")
+                ans = ops[name].update(dec.stamp, dec.batch)
+                answer_to_msg(ans, Header(stamp=Time(sec=dec.sec, nanosec=dec.nanosec), frame_id="map"), "bench")
+                dt = (time.perf_counter() - t0) * 1e3
+                if k >= warm:
+                    times[name].append(dt)
+                    if name == "default":
+                        ok += int((ans.status == 0).sum())
+        t, tp = times["default"], times["portable"]
+        row = {"n": n, "p50_ms": round(percentile(t, 50), 3), "p99_ms": round(percentile(t, 99), 3),
+               "max_ms": round(max(t), 3), "cycles": len(t), "predictions": ok,
+               "model": model.meta.get("name"),
+               "portable_p50_ms": round(percentile(tp, 50), 3), "portable_p99_ms": round(percentile(tp, 99), 3)}
         out.append(row)
         print(f"node_cycle n={n:<4} p50 {row['p50_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms  max {row['max_ms']:.2f} ms "
-              f"({len(times)} cycles, {ok} predictions)", flush=True)
+              f"({len(t)} cycles, {ok} predictions); portable model side by side p50 {row['portable_p50_ms']:.2f} "
+              f"p99 {row['portable_p99_ms']:.2f} ms", flush=True)
+    if blas is not None:
+        blas.restore_original_limits()
     return out
 
 

@@ -54,6 +54,20 @@ class ConfigError(ValueError):
     pass
 
 
+def limit_blas_threads(n: int = 1):
+    """Run the numpy BLAS on ``n`` threads (the node and its benchmark call this at start); returns
+    the limiter (``.restore_original_limits()`` undoes it) or None.
+
+    The per-cycle matrices are small (a few hundred rows): a second BLAS thread buys nothing and,
+    when the cores are shared with the tracker or a publisher, its spin-waiting made the soak's
+    cycle p99 2.3x slower (25-28 ms against 11-12 ms, `driving-intention soak --messages 6000`
+    with and without OPENBLAS_NUM_THREADS=1)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:                      # scikit-learn brings threadpoolctl; without it, leave as is
+        return None
+    return threadpool_limits(limits=n, user_api="blas")
+
 @dataclass
 class OnlineConfig:
     step_s: float = 0.5

@@ -38,8 +38,10 @@ def main() -> int:
     for n in (10, 50, 200):
         r = nc[n]
         tgt = "p99 <= 5 ms" if n == 200 else "-"
+        side = (f"; portable model side by side {r['portable_p50_ms']:.2f} / {r['portable_p99_ms']:.2f} ms"
+                if "portable_p50_ms" in r else "")
         rows.append((f"| node cycle, N = {n} (p50 / p99 / max) | {tgt} | {r['p50_ms']:.2f} / **{r['p99_ms']:.2f}** / "
-                     f"{r['max_ms']:.2f} ms{' (' + ok(r['p99_ms'] <= 5) + ')' if n == 200 else ''} |", None))
+                     f"{r['max_ms']:.2f} ms{' (' + ok(r['p99_ms'] <= 5) + ')' if n == 200 else ''}{side} |", None))
     rows.append((f"| end to end over DDS, N = {e['n']} at {e['rate_hz']:g} Hz for {e['duration_s']:g} s (p50 / p99) | "
                  f"p99 <= 10 ms, no loss | {e['p50_ms']:.1f} / **{e['p99_ms']:.1f}** ms ({ok(e['p99_ms'] <= 10)}); "
                  f"{e['answered']} of {e['sent']} answered ({ok(e['answered'] == e['sent'])}) |", None))

@@ -40,7 +40,7 @@ from visualization_msgs.msg import MarkerArray
 from .. import ros_env
 from ..lanes import LaneMap, LaneMapError
 from ..models import ModelError, load_model
-from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlineConfig, OnlinePredictor
+from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlineConfig, OnlinePredictor, limit_blas_threads
 from ..paths import default_model_path, resolve
 from . import cdr, convert
 
@@ -484,6 +484,7 @@ def main(argv=None) -> int:
     if problem:
         print(f"predictor: start-up failed: {problem}", file=sys.stderr)
         return 2
+    limit_blas_threads(1)
     try:
         rclpy.init(args=argv)
     except Exception as exc:  # noqa: BLE001 - e.g. an unparsable --params-file: one line, no traceback
