@@ -19,12 +19,13 @@ from driving_intention.bench import _messages
 from driving_intention.lanes import LaneMap
 from driving_intention.measure import percentile
 from driving_intention.models import load_model
-from driving_intention.online import OnlinePredictor
+from driving_intention.online import OnlinePredictor, limit_blas_threads
 from driving_intention.paths import config_file, default_model_path
 from driving_intention.ros.cdr import decode_tracked_array
 from driving_intention.ros.convert import answer_to_msg, tracked_array_to_batch
 
 WARMUP = 60
+limit_blas_threads(1)                                   # as the node does
 op = OnlinePredictor(load_model(default_model_path()), LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml")))
 times: dict = {}
 
