@@ -164,3 +164,30 @@ def test_context_model_with_mlp_members(models, tmp_path):
         change(bad)
         with pytest.raises(ModelError, match=msg):
             bad.validate()
+
+
+def test_node_window_rows_match_its_emissions_with_interpolated_steps():
+    """The node's window rows (what the decision reads as context) are the rows whose emissions it
+    scores, also where a step lies between two observations and is interpolated."""
+    from driving_intention.lanes import NGSIM_LANE_WIDTH_M, ngsim_lane_map
+    from driving_intention.online import Batch, OnlinePredictor
+    from driving_intention.paths import default_model_path
+
+    model = load_model(default_model_path())
+    assert dec.context_columns(model), "the default model reads context columns"
+    op = OnlinePredictor(model, ngsim_lane_map())
+    y0 = -2.5 * NGSIM_LANE_WIDTH_M
+    t = 500.0
+    for k in range(20):                    # every 0.3 s: most 0.5 s steps fall between observations
+        t = 500.0 + 0.3 * k
+        ans = op.update(t, Batch.of(["a", "b"], [10 + 14 * 0.3 * k, 50 + 12 * 0.3 * k], [y0, y0 + 0.02 * k],
+                                    [0.0, 0.05], [14.0 - 0.1 * k, 12.0], [4.5] * 2, [1.8] * 2))
+    slots = op.table.slots_for(["a", "b"])
+    logb, present, n_obs, n_int, _, rows = op._window_logb(t, slots)
+    assert n_int.sum() > 0 and present.all()
+    np.testing.assert_allclose(op.scorer.log_emissions(rows.reshape(-1, rows.shape[2])).reshape(logb.shape), logb,
+                               rtol=1e-9, atol=1e-9)
+    # the speeds the decision reads fall off as the vehicle slowed, interpolated in between
+    v = rows[0, :, 0]
+    assert np.all(np.diff(v) < 0)
+    assert np.all(np.isfinite(ans.prob[ans.status == 0]))
