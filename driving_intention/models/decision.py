@@ -90,16 +90,17 @@ def _validate_context(model) -> None:
             raise ModelError("decision.ctx_mean / ctx_scale given without decision.context_columns")
         return
     try:
-        n_feat = len(feature_columns(model.feature_set))
+        names_all = feature_columns(model.feature_set)
     except ValueError as exc:
         raise ModelError(str(exc)) from None
+    n_feat = len(names_all)
     if (not isinstance(cols, list)
             or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c < n_feat for c in cols)
             or len(set(cols)) != len(cols)):
         raise ModelError(f"decision.context_columns must be distinct column indices of the {n_feat} "
                          f"feature columns, got {cols!r}")
     names = d.get("context_names")
-    if names is not None and names != [feature_columns(model.feature_set)[c] for c in cols]:
+    if names is not None and names != [names_all[c] for c in cols]:
         raise ModelError(f"decision.context_names {names!r} are not the columns {cols} of {model.feature_set}")
     k = d.get("context_steps")
     if not (isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= T_MAX):
@@ -154,16 +155,10 @@ def _validate_mlp(model, D: int) -> None:
 def mlp_logits(model, f: np.ndarray) -> np.ndarray:
     """(N, D) decision features -> (n_members, N, 3) output logits of the MLP members."""
     A = model.decision_arrays
-    W1 = A["mlp_W1"]
-    n, H, D = W1.shape
-    cache = model.__dict__.setdefault("_mlp_cache", {})
-    if cache.get("key") is not W1:           # the layers as two BLAS products, built once per model
-        cache.update(key=W1, W1=np.ascontiguousarray(W1.reshape(n * H, D).T), b1=A["mlp_b1"].reshape(-1),
-                     W2=np.ascontiguousarray(np.swapaxes(A["mlp_W2"], 1, 2)))
     x = (f - A["mlp_in_mean"]) / A["mlp_in_scale"]
-    hidden = np.maximum(x @ cache["W1"] + cache["b1"], 0.0)                          # (N, n H)
-    hidden = np.ascontiguousarray(hidden.reshape(-1, n, H).transpose(1, 0, 2))       # (n, N, H)
-    return hidden @ cache["W2"] + A["mlp_b2"][:, None, :]
+    # batched matrix products over the members (BLAS per member; einsum here was 4x slower)
+    hidden = np.maximum(x @ np.swapaxes(A["mlp_W1"], 1, 2) + A["mlp_b1"][:, None, :], 0.0)   # (n, N, H)
+    return hidden @ np.swapaxes(A["mlp_W2"], 1, 2) + A["mlp_b2"][:, None, :]
 
 
 def context_columns(model) -> list[int]:
@@ -171,13 +166,15 @@ def context_columns(model) -> list[int]:
     return [int(c) for c in model.decision.get("context_columns", [])] if model.decision.get("type") == "logistic" else []
 
 
-def context_features(model, rows: np.ndarray, present: np.ndarray) -> np.ndarray:
+def context_features(model, rows: np.ndarray | None, present: np.ndarray) -> np.ndarray:
     """Window feature rows (N, T, F_all) -> (N, len(context_columns) x context_steps) standardised
     context values, step-major; missing steps filled with the mean of the present ones."""
     cols = context_columns(model)
-    N = rows.shape[0]
     if not cols:
-        return np.zeros((N, 0))
+        return np.zeros((np.shape(present)[0], 0))
+    if rows is None:
+        raise ValueError("this model's decision reads feature rows (context columns): pass rows")
+    N = rows.shape[0]
     k = int(model.decision["context_steps"])
     rows = np.asarray(rows, dtype=np.float64)
     if rows.shape[1] < k:

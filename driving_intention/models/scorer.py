@@ -231,11 +231,7 @@ class Scorer:
         lls = self.suffix_loglik(logb, ok, ks)
         cll = dec.class_loglik(self.model, lls[:, :, ks.index(T)] if T in ks else self.forward(logb, ok))
         good = np.all(np.isfinite(lls), axis=(1, 2))
-        ctx = None
-        if dec.context_columns(self.model):
-            if rows is None:
-                raise ValueError("this model's decision reads feature rows (context columns): pass rows")
-            ctx = dec.context_features(self.model, rows, ok)
+        ctx = dec.context_features(self.model, rows, ok) if dec.context_columns(self.model) else None
         prob = np.full((N, 3), np.nan)
         if good.any():
             hl = None if has_left is None else np.asarray(has_left, bool)[good]
