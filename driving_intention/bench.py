@@ -164,18 +164,17 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
     # side by side, message by message in alternating order: the default and the portable model
     # (the same HMMs and evidence without v, MLP members and context: what the decision costs)
-    names = {"default": default_model_path(), "portable": portable_model_path()}
-    model = load_model(names["default"])
+    models = {"default": load_model(default_model_path()), "portable": load_model(portable_model_path())}
     out = []
     warm, meas = 60, (150 if quick else 600)
     for n in (10, 50, 200):
         # the node's path: the serialized message as the raw subscription hands it over (ros/cdr.py)
         msgs = [serialize_message(m) for m in _messages(n, warm + meas)]
-        ops = {k: OnlinePredictor(load_model(p), lm) for k, p in names.items()}
-        times = {k: [] for k in names}
+        ops = {k: OnlinePredictor(m, lm) for k, m in models.items()}
+        times = {k: [] for k in models}
         ok = 0
         for k, raw in enumerate(msgs):
-            for name in (names if k % 2 == 0 else list(names)[::-1]):
+            for name in (list(models) if k % 2 == 0 else list(models)[::-1]):
                 t0 = time.perf_counter()
                 dec = decode_tracked_array(raw)
                 if dec is None:
@@ -190,7 +189,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
         t, tp = times["default"], times["portable"]
         row = {"n": n, "p50_ms": round(percentile(t, 50), 3), "p99_ms": round(percentile(t, 99), 3),
                "max_ms": round(max(t), 3), "cycles": len(t), "predictions": ok,
-               "model": model.meta.get("name"),
+               "model": models["default"].meta.get("name"),
                "portable_p50_ms": round(percentile(tp, 50), 3), "portable_p99_ms": round(percentile(tp, 99), 3)}
         out.append(row)
         print(f"node_cycle n={n:<4} p50 {row['p50_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms  max {row['max_ms']:.2f} ms "
