@@ -241,7 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--seed", type=int, default=1)
     dm.add_argument("--model", type=Path, default=None,
                     help="model file (default: the bundled portable model, config/models/portable.npz)")
-    dm.set_defaults(func=_delegate("driving_intention.demo", "cmd_demo"))
+    from .paths import portable_model_path
+    dm.set_defaults(func=_delegate("driving_intention.demo", "cmd_demo"), default_model=portable_model_path)
 
     be = sub.add_parser("bench", help="performance benchmarks (scoring, node cycle, DDS, training, replay, memory)")
     be.add_argument("--json", required=True, type=Path)
@@ -263,9 +264,9 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     if getattr(a, "model", "unset") is None:
-        from .paths import default_model_path, portable_model_path
-        # the demo's simulated traffic needs the model without the NGSIM speed levels (README)
-        a.model = portable_model_path() if a.cmd == "demo" else default_model_path()
+        from .paths import default_model_path
+        # a command may name its own bundled model (the demo: the portable one, README)
+        a.model = getattr(a, "default_model", default_model_path)()
     try:
         return a.func(a)
     except KeyboardInterrupt:
