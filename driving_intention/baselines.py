@@ -88,6 +88,13 @@ class LogisticBaseline:
         return self._proba(self.models[None if not self.per_horizon else h], Z)
 
 
+def cv_pooled(samples: SampleSet, folds: int = 5, progress: bool = False, label: str = "") -> dict:
+    """Cross-validation of the pooled LR (evaluation.cross_validate's report, per-fold figures kept)."""
+    from .evaluation import cross_validate
+    return cross_validate(samples, lambda tr: LogisticBaseline().fit(tr), folds=folds,
+                          predict_fn=lambda m, te: m.predict_proba(te), progress=progress, label=label)
+
+
 def cv_per_horizon(samples: SampleSet, folds: int = 5) -> dict:
     """Cross-validation of the per-horizon LR (each horizon scored by its own model); the same keys
     as evaluation.cross_validate (without ``pooled``)."""

@@ -160,7 +160,7 @@ def _samples(data: Path, feature_set: str, settings=None):
 
 
 def run_one(run: dict, data: Path, folds: int) -> dict:
-    from .baselines import LogisticBaseline, cv_per_horizon, heuristic_predict
+    from .baselines import cv_per_horizon, cv_pooled, heuristic_predict
     from .evaluation import cross_validate
     from .models.train import TrainSettings, train
 
@@ -177,8 +177,7 @@ def run_one(run: dict, data: Path, folds: int) -> dict:
             rep = cross_validate(samples, lambda tr: None, folds=folds,
                                  predict_fn=lambda m, te: heuristic_predict(te))
         elif kind == "lr_pooled":
-            rep = cross_validate(samples, lambda tr: LogisticBaseline().fit(tr), folds=folds,
-                                 predict_fn=lambda m, te: m.predict_proba(te), progress=True, label=run["label"])
+            rep = cv_pooled(samples, folds, progress=True, label=run["label"])
         elif kind == "lr_per_h":
             rep = cv_per_horizon(samples, folds)
         else:

@@ -20,9 +20,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from driving_intention.baselines import LogisticBaseline  # noqa: E402
+from driving_intention.baselines import cv_pooled  # noqa: E402
 from driving_intention.cli import load_samples  # noqa: E402
-from driving_intention.evaluation import cross_validate  # noqa: E402
 
 
 def main() -> int:
@@ -34,8 +33,7 @@ def main() -> int:
     model = json.loads(a.cv.read_text())
     k = int(model["folds_k"])
     samples, _ = load_samples([a.data], "target.v1", progress=False)
-    lr = cross_validate(samples, lambda tr: LogisticBaseline().fit(tr), folds=k,
-                        predict_fn=lambda m, te: m.predict_proba(te))
+    lr = cv_pooled(samples, k)
     if len(model["folds"]) != len(lr["folds"]):
         print(f"the cv file has {len(model['folds'])} folds, LR {len(lr['folds'])}: not the same split", file=sys.stderr)
         return 2
