@@ -61,7 +61,7 @@ def limit_blas_threads(n: int = 1):
     The per-cycle matrices are small (a few hundred rows): a second BLAS thread buys nothing and,
     when the cores are shared with the tracker or a publisher, its spin-waiting made the soak's
     cycle p99 2.3x slower (25-28 ms against 11-12 ms, `driving-intention soak --messages 6000`
-    with and without OPENBLAS_NUM_THREADS=1)."""
+    with and without OPENBLAS_NUM_THREADS=1 at commit 515663e, before this function existed)."""
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:                      # scikit-learn brings threadpoolctl; without it, leave as is
