@@ -35,10 +35,16 @@
     smooth_s: 0.5
     # a vehicle unseen this long (by stamps) is dropped [s]
     stale_s: 2.0
-    # observed window steps needed before a vehicle is predicted
-    min_observed_steps: 9
-    # an observation this close to a step time counts as observed [s]
-    time_tolerance_s: 0.01
+    # covered window steps (the newest among them) needed before a vehicle is predicted
+    min_covered_steps: 9
+    # a window step between observations at most this far apart is interpolated; longer gaps are missing steps [s]
+    max_gap_s: 1.0
+    # the newest window step may lie this far after a vehicle's newest observation [s]
+    max_extrapolation_s: 0.2
+    # an observation older than its vehicle's newest by at most this is put in place; older ones are refused and counted [s]
+    reorder_allowance_s: 0.5
+    # window steps sit on multiples of this (a divisor of step_s); an answer's window ends at the multiple nearest to its cycle time [s]
+    grid_s: 0.1
     # added to the class log-odds (left, right, keep) of the trained decision; all zeros = as trained
     log_prior: [0.0, 0.0, 0.0]
     # keep the previous intention unless another is more probable by this margin
@@ -49,8 +55,10 @@
     odometry_length: 4.5
     # vehicle width assumed for Odometry input [m]
     odometry_width: 1.8
-    # Odometry messages this close in stamp form one cycle [s]
-    odometry_sync_tolerance_s: 0.02
+    # Odometry input: cycles per second of stamp time; each answers every tracked vehicle
+    output_rate_hz: 10.0
+    # Odometry input: a cycle's time is the newest stamp seen minus this (messages may arrive this late and still be interpolated) [s]
+    input_latency_s: 0.1
     # publish the MarkerArray
     publish_markers: true
     # at most one MarkerArray per this much stamp time [s]

@@ -152,6 +152,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
 
     from .lanes import LaneMap
     from .models import load_model
+    from .legacy.exact_hit_online import OnlinePredictor as PreviousPredictor
     from .online import OnlinePredictor, limit_blas_threads
     from .paths import config_file, default_model_path, portable_model_path
     from builtin_interfaces.msg import Time
@@ -162,19 +163,23 @@ def bench_node_cycle(quick: bool) -> list[dict]:
 
     blas = limit_blas_threads(1)             # as the node does
     lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
-    # side by side, message by message in alternating order: the default and the portable model
-    # (the same HMMs and evidence without v, MLP members and context: what the decision costs)
+    # side by side, message by message in rotating order: the default and the portable model (the
+    # same HMMs and evidence without v, MLP members and context: what the decision costs), and the
+    # default model on the previous cycle (legacy/exact_hit_online.py: exact-hit windows, before the
+    # resampled windows of issue 16)
     models = {"default": load_model(default_model_path()), "portable": load_model(portable_model_path())}
+    models["previous"] = models["default"]
     out = []
     warm, meas = 60, (150 if quick else 600)
     for n in (10, 50, 200):
         # the node's path: the serialized message as the raw subscription hands it over (ros/cdr.py)
         msgs = [serialize_message(m) for m in _messages(n, warm + meas)]
-        ops = {k: OnlinePredictor(m, lm) for k, m in models.items()}
+        ops = {k: (PreviousPredictor if k == "previous" else OnlinePredictor)(m, lm) for k, m in models.items()}
         times = {k: [] for k in models}
         ok = 0
         for k, raw in enumerate(msgs):
-            for name in (list(models) if k % 2 == 0 else list(models)[::-1]):
+            names = list(models)
+            for name in names[k % 3:] + names[:k % 3]:
                 t0 = time.perf_counter()
                 dec = decode_tracked_array(raw)
                 if dec is None:
@@ -186,15 +191,18 @@ def bench_node_cycle(quick: bool) -> list[dict]:
                     times[name].append(dt)
                     if name == "default":
                         ok += int((ans.status == 0).sum())
-        t, tp = times["default"], times["portable"]
+        t, tp, tv = times["default"], times["portable"], times["previous"]
         row = {"n": n, "p50_ms": round(percentile(t, 50), 3), "p99_ms": round(percentile(t, 99), 3),
                "max_ms": round(max(t), 3), "cycles": len(t), "predictions": ok,
                "model": models["default"].meta.get("name"),
-               "portable_p50_ms": round(percentile(tp, 50), 3), "portable_p99_ms": round(percentile(tp, 99), 3)}
+               "portable_p50_ms": round(percentile(tp, 50), 3), "portable_p99_ms": round(percentile(tp, 99), 3),
+               "previous_p50_ms": round(percentile(tv, 50), 3), "previous_p99_ms": round(percentile(tv, 99), 3),
+               "p99_vs_previous": round(percentile(t, 99) / percentile(tv, 99), 3)}
         out.append(row)
         print(f"node_cycle n={n:<4} p50 {row['p50_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms  max {row['max_ms']:.2f} ms "
               f"({len(t)} cycles, {ok} predictions); portable model side by side p50 {row['portable_p50_ms']:.2f} "
-              f"p99 {row['portable_p99_ms']:.2f} ms", flush=True)
+              f"p99 {row['portable_p99_ms']:.2f} ms; previous cycle (exact-hit windows) p50 {row['previous_p50_ms']:.2f} "
+              f"p99 {row['previous_p99_ms']:.2f} ms (p99 ratio {row['p99_vs_previous']:.2f})", flush=True)
     if blas is not None:
         blas.restore_original_limits()
     return out

@@ -182,9 +182,10 @@ def test_node_window_rows_match_its_emissions_with_interpolated_steps():
         t = 500.0 + 0.3 * k
         ans = op.update(t, Batch.of(["a", "b"], [10 + 14 * 0.3 * k, 50 + 12 * 0.3 * k], [y0, y0 + 0.02 * k],
                                     [0.0, 0.05], [14.0 - 0.1 * k, 12.0], [4.5] * 2, [1.8] * 2))
-    slots = op.table.slots_for(["a", "b"])
-    logb, present, n_obs, n_int, _, rows = op._window_logb(t, slots)
-    assert n_int.sum() > 0 and present.all()
+    slots = op.history.slots_for(["a", "b"])
+    kk = np.ascontiguousarray(op._window_k(t, 2))
+    cov, exact, _, rows, logb, _ = op.history.gather(slots, kk)
+    assert (cov & ~exact).sum() > 0 and cov.all()
     np.testing.assert_allclose(op.scorer.log_emissions(rows.reshape(-1, rows.shape[2])).reshape(logb.shape), logb,
                                rtol=1e-9, atol=1e-9)
     # the speeds the decision reads fall off as the vehicle slowed, interpolated in between

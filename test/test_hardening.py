@@ -66,7 +66,7 @@ def well_formed(answer, published_ids=None):
         p = probs(v)
         if v.status == 0:
             assert np.all(np.isfinite(p)) and abs(p.sum() - 1) < 1e-5 and v.intention == int(np.argmax(p))
-            assert v.steps_observed == 9 and v.lane_id and v.status_reason == ""
+            assert v.steps_observed + v.steps_interpolated == 9 and v.lane_id and v.status_reason == ""
             assert np.all(np.isfinite([v.log_likelihood_left, v.log_likelihood_right, v.log_likelihood_keep]))
         else:
             assert np.all(np.isnan(p)) and v.intention == 255 and v.status_reason
@@ -177,7 +177,8 @@ def test_bad_input_is_answered_counted_and_logged_once(ros):
         # ---- message-level stamp problems: extra messages between the normal ones; the next normal one is OK
         def stamp_cases(last):
             return [
-                (array(BASE + last - 0.3, good_vehicles(last - 0.3)), "stamp older than the previous message (out of order)"),
+                (array(BASE + last - 0.8, good_vehicles(last - 0.8)),
+                 "observation older than the vehicle's newest by more than reorder_allowance_s"),
                 (array(BASE + last - 5.0, good_vehicles(last - 5.0)), "stamp jumped backwards"),
                 (array(BASE + last, good_vehicles(last)), "duplicate observation (vehicle already seen at this stamp)"),
                 (array(BASE + last + 1000.0, good_vehicles(last)), "stamp jumped far into the future"),
@@ -194,6 +195,12 @@ def test_bad_input_is_answered_counted_and_logged_once(ros):
                 assert [v.status for v in ans.intentions] == [3] * 3, (reason, [v.status_reason for v in ans.intentions])
                 assert all(v.status_reason == reason for v in ans.intentions), (reason, ans.intentions[0].status_reason)
                 step()                                  # the good vehicles go on being predicted
+        # ---- a late message (older than the newest, within reorder_allowance_s) is ordinary V2V timing:
+        # its observations are put in place and its vehicles answered, not refused
+        late = round((k - 1) * 0.1, 1) - 0.35
+        ans, _ = s.send(array(BASE + late, good_vehicles(late)))
+        assert all(v.status in (0, 1) for v in ans.intentions), [v.status_reason for v in ans.intentions]
+        step()                                  # the good vehicles go on being predicted
         # ---- an empty message (between two normal ones) and bad lane map messages on the latched topic
         ans, _ = s.send(array(BASE + round(k * 0.1, 1) - 0.05, []))
         assert len(ans.intentions) == 0
@@ -237,8 +244,10 @@ def test_bad_input_is_answered_counted_and_logged_once(ros):
         vals = diag_values(c)
         assert node.proc.poll() is None
         assert int(vals["tracked_vehicles"]) == 3            # the good ones; the crowd, jumper, far one evicted
+        assert int(vals["late_observations"]) == 3           # the late message: put in place, not refused
         expected.update({
-            "stamp older than the previous message (out of order)": 2, "stamp jumped backwards": 2,
+            "observation older than the vehicle's newest by more than reorder_allowance_s": 6,
+            "stamp jumped backwards": 2,
             "duplicate observation (vehicle already seen at this stamp)": 6, "stamp jumped far into the future": 2,
             "stamp of zero (unset header stamp)": 2, "header stamp nanosec out of range (>= 1e9)": 2,
             "wrong frame_id": 2, "position jump (history restarted)": 1, "bad lane map message": 3,
@@ -308,7 +317,7 @@ def test_odometry_input_duplicates_and_bad_twists(ros):
         for i, s in enumerate(stamps):
             c.publish(odom("car1", s, 10.0, 2))
             if i % 10 == 5:
-                c.publish(odom("car1", s, 500.0, 2))           # the same vehicle twice in one cycle
+                c.publish(odom("car1", s, 500.0, 2))           # the same vehicle twice at one stamp
             c.publish(odom("car2", s, 30.0, 3, speed=NAN if i in (50, 51) else 12.0))
             c.spin(0.01)
         ans = c.wait_answers(len(stamps) - 1)
@@ -320,7 +329,7 @@ def test_odometry_input_duplicates_and_bad_twists(ros):
         assert got[5.0]["car1"].status == 0                     # the other vehicle of that cycle
         assert got[5.5]["car1"].status == 0 and got[6.5]["car1"].status == 0   # the first message of a cycle counts
         log = node.log()
-        assert warnings_about(log, "vehicle id repeated in one odometry cycle") == 1
+        assert warnings_about(log, "duplicate observation (vehicle already seen at this stamp)") == 1
         assert warnings_about(log, "non-finite speed in the twist") == 1
         assert "Traceback" not in log
         c.close()

@@ -175,12 +175,15 @@ def _run_node(params: dict, timeout=30):
     ({"model_file": "/nonexistent/model.npz"}, "cannot load the model: model file not found"),
     ({"lane_map_file": "/nonexistent/lanes.yaml"}, "cannot load the lane map: lane map file not found"),
     ({"input_type": "radar"}, "input_type must be one of"),
-    ({"min_observed_steps": 12}, "min_observed_steps (12) cannot exceed window_steps"),
+    ({"min_covered_steps": 12}, "min_covered_steps (12) cannot exceed window_steps"),
+    ({"grid_s": 0.3}, "grid_s (0.3) must divide step_s"),
+    ({"reorder_allowance_s": 2.0}, "reorder_allowance_s (2.0) must be below reset_backward_s"),
+    ({"output_rate_hz": 0.0}, "output_rate_hz must be in [0.1, 100]"),
     ({"stale_s": -1.0}, "stale_s must be a non-negative number"),
     ({"input_qos": "fast"}, "input_qos must be sensor_data or reliable"),
     ({"frame_id": "odom"}, "differs from the lane map's frame"),
     ({"log_prior": [1.0, 2.0]}, "log_prior must be a list of 3 numbers"),
-    ({"step_s": 0.25}, "trained on window_steps = 9 of step_s = 0.5"),
+    ({"step_s": 1.0}, "trained on window_steps = 9 of step_s = 0.5"),
 ])
 def test_bad_start_up_fails_with_a_clear_message(ros, params, msg):
     rc, log = _run_node({**topics(), **params})

@@ -53,7 +53,7 @@ def check_answer(ans, n, hysteresis=0.0):
             assert np.all(np.isfinite(ans.loglik[i])) and ans.intention[i] in (0, 1, 2)
             best = int(np.argmax(p))
             assert ans.intention[i] == best or p[best] - p[ans.intention[i]] < hysteresis
-            assert ans.steps_observed[i] == 9 and ans.lane_id[i] != "" and ans.reason[i] == ""
+            assert ans.steps_observed[i] + ans.steps_interpolated[i] == 9 and ans.lane_id[i] != "" and ans.reason[i] == ""
         else:
             assert np.all(np.isnan(ans.prob[i])) and ans.intention[i] == UNKNOWN and ans.reason[i], (s, ans.reason[i])
             if s == STATUS_OFF_MAP:

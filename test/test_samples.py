@@ -3,7 +3,7 @@ import pytest
 
 from driving_intention.samples import KEEP, LEFT, RIGHT, build_samples, fold_of, label_series
 from driving_intention.tracks import Scene, Track
-from driving_intention.windows import scene_series, smooth_track
+from driving_intention.windows import grid_states, scene_series
 from test_lanes import straight
 
 DT = 0.1
@@ -26,10 +26,26 @@ def scene(*tracks):
 
 def test_smoothing_is_the_mean_of_the_last_half_second():
     tr = track("a", 0, 3, lambda t: t)
-    s = smooth_track(tr, 0.5)
-    i = int(np.argmin(np.abs(tr.t - 2.0)))
-    assert s.y[i] == pytest.approx(np.mean([1.6, 1.7, 1.8, 1.9, 2.0]))
+    s = grid_states(tr, np.array([0.0, 2.0]))
+    assert s.y[1] == pytest.approx(np.mean([1.6, 1.7, 1.8, 1.9, 2.0]))
     assert s.y[0] == pytest.approx(0.0)
+    assert s.exact.all()
+
+
+@pytest.mark.parametrize("rate", [2.0, 12.5, 15.0, 50.0])
+def test_smoothing_is_the_same_filter_at_any_rate(rate):
+    """The state at a step is the mean of the motion at the 10 Hz sub-times, whatever the sampling:
+    the same value as at 10 Hz up to interpolation error (exact for piecewise-linear motion)."""
+    y = lambda t: 0.3 * t + 0.05 * t * t                                  # noqa: E731
+    ten = track("a", 0, 6, y)
+    t = np.round(np.arange(0, 6 + 1e-9, 1 / rate), 9)
+    other = Track("a", t, 10 * t, np.array([y(v) for v in t]), np.zeros_like(t), np.full_like(t, 10.0), 4.5, 1.8)
+    g = np.arange(1.0, 6.0, 0.5)
+    a, b = grid_states(ten, g), grid_states(other, g)
+    assert a.covered.all() and b.covered.all()
+    # linear interpolation of a parabola between samples dt apart errs by at most 0.05 dt^2 / 4
+    np.testing.assert_allclose(b.y, a.y, atol=0.05 * (1 / rate) ** 2 / 4 + 1e-9)
+    np.testing.assert_allclose(b.x, a.x, atol=1e-9)
 
 
 def test_left_change_gives_one_sample_per_horizon_and_keeps():

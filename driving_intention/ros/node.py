@@ -66,8 +66,14 @@ PARAMETERS = {
     "window_steps": (9, "window length T (the models are trained on 9)"),
     "smooth_s": (0.5, "state smoothing window [s] (must match the model's training)"),
     "stale_s": (2.0, "a vehicle unseen this long (by stamps) is dropped [s]"),
-    "min_observed_steps": (9, "observed window steps needed before a vehicle is predicted"),
-    "time_tolerance_s": (0.01, "an observation this close to a step time counts as observed [s]"),
+    "min_covered_steps": (9, "covered window steps (the newest among them) needed before a vehicle is predicted"),
+    "max_gap_s": (1.0, "a window step between observations at most this far apart is interpolated; longer gaps "
+                       "are missing steps [s]"),
+    "max_extrapolation_s": (0.2, "the newest window step may lie this far after a vehicle's newest observation [s]"),
+    "reorder_allowance_s": (0.5, "an observation older than its vehicle's newest by at most this is put in place; "
+                                 "older ones are refused and counted [s]"),
+    "grid_s": (0.1, "window steps sit on multiples of this (a divisor of step_s); an answer's window ends at the "
+                    "multiple nearest to its cycle time [s]"),
     "log_prior": ([0.0, 0.0, 0.0], "added to the class log-odds (left, right, keep) of the trained decision; all "
                                    "zeros = as trained"),
     "hysteresis": (0.0, "keep the previous intention unless another is more probable by this margin"),
@@ -75,10 +81,22 @@ PARAMETERS = {
                            "others are answered as invalid input"),
     "odometry_length": (4.5, "vehicle length assumed for Odometry input [m]"),
     "odometry_width": (1.8, "vehicle width assumed for Odometry input [m]"),
-    "odometry_sync_tolerance_s": (0.02, "Odometry messages this close in stamp form one cycle [s]"),
+    "output_rate_hz": (10.0, "Odometry input: cycles per second of stamp time; each answers every tracked vehicle"),
+    "input_latency_s": (0.1, "Odometry input: a cycle's time is the newest stamp seen minus this (messages may "
+                             "arrive this late and still be interpolated) [s]"),
     "publish_markers": (True, "publish the MarkerArray"),
     "marker_period_s": (0.5, "at most one MarkerArray per this much stamp time [s]"),
     "diagnostics_period_s": (1.0, "one DiagnosticArray per this much stamp time [s]"),
+}
+
+
+# parameters of earlier versions: what took their place (a warning at start-up says so)
+RENAMED = {
+    "min_observed_steps": "window steps are resampled from each vehicle's observations now; set min_covered_steps",
+    "time_tolerance_s": "window steps are resampled from each vehicle's observations now (max_gap_s, "
+                        "max_extrapolation_s)",
+    "odometry_sync_tolerance_s": "Odometry input is answered on a cycle of its own now (output_rate_hz, "
+                                 "input_latency_s)",
 }
 
 
@@ -135,7 +153,10 @@ class PredictorNode(Node):
             self.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True))
             p[name] = _typed(name, self.get_parameter(name).value, default)
         overrides = getattr(self, "_parameter_overrides", None) or {}
-        unknown = sorted(k for k in overrides if k not in PARAMETERS and k != "use_sim_time"
+        for old, new in RENAMED.items():
+            if old in overrides:
+                self.get_logger().warning(f"parameter {old} is no longer used: {new}")
+        unknown = sorted(k for k in overrides if k not in PARAMETERS and k != "use_sim_time" and k not in RENAMED
                          and not k.startswith("qos_overrides."))
         if unknown:
             self.get_logger().warning(f"unknown parameter(s) {unknown} ignored (misspelt? the parameters are "
@@ -170,20 +191,26 @@ class PredictorNode(Node):
         try:
             cfg = OnlineConfig(
                 step_s=float(p["step_s"]), window_steps=int(p["window_steps"]), smooth_s=float(p["smooth_s"]),
-                stale_s=float(p["stale_s"]), min_observed_steps=int(p["min_observed_steps"]),
-                time_tolerance_s=float(p["time_tolerance_s"]), hysteresis=float(p["hysteresis"]),
+                stale_s=float(p["stale_s"]), min_covered_steps=int(p["min_covered_steps"]),
+                max_gap_s=float(p["max_gap_s"]), max_extrapolation_s=float(p["max_extrapolation_s"]),
+                reorder_allowance_s=float(p["reorder_allowance_s"]), grid_s=float(p["grid_s"]),
+                hysteresis=float(p["hysteresis"]),
                 log_prior=None if all(float(v) == 0.0 for v in lp) else [float(v) for v in lp],
                 max_vehicles=int(p["max_vehicles"]))
             self.predictor = OnlinePredictor(self.model, self.lane_map, cfg)
         except (ConfigError, TypeError, ValueError) as exc:
             raise StartupError(f"invalid parameter: {exc}") from None
         for k in ("marker_period_s", "diagnostics_period_s", "odometry_length", "odometry_width",
-                  "odometry_sync_tolerance_s"):
+                  "output_rate_hz", "input_latency_s"):
             v = p[k]
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
                 raise StartupError(f"parameter {k} must be a non-negative number, got {v!r}")
         if p["odometry_length"] <= 0 or p["odometry_width"] <= 0:
             raise StartupError("parameters odometry_length / odometry_width must be positive")
+        if not 0.1 <= p["output_rate_hz"] <= 100:
+            raise StartupError(f"parameter output_rate_hz must be in [0.1, 100], got {p['output_rate_hz']!r}")
+        if p["input_latency_s"] > 5.0:
+            raise StartupError(f"parameter input_latency_s must be at most 5 s, got {p['input_latency_s']!r}")
         self.model_id = self.model.model_id()
         if p["input_qos_depth"] < 1:
             raise StartupError(f"parameter input_qos_depth must be a positive integer, got {p['input_qos_depth']!r}")
@@ -218,9 +245,8 @@ class PredictorNode(Node):
                                  history=HistoryPolicy.KEEP_LAST, depth=1)
             self.map_sub = make("lane_map_topic", self.create_subscription, String, p["lane_map_topic"],
                                 self._on_lane_map, latched)
-        self._odom: dict = {}
-        self._odom_stamp = None
-        self._odom_prev_ids: set = set()
+        self._next_cycle = -math.inf          # Odometry input: stamp time of the next cycle
+        self._odom_header: Header | None = None
         self._cycle_ms = deque(maxlen=2000)
         self._period_ms: list = []
         self._last_diag = -math.inf
@@ -282,6 +308,9 @@ class PredictorNode(Node):
         self._cycle(msg.header, stamp, frame, batch, t0, problem)
 
     def _on_odometry(self, msg: Odometry) -> None:
+        """One vehicle's Odometry: taken in whenever it arrives (any order, any phase); the predictor
+        answers on its own cycle, every 1 / output_rate_hz of stamp time, at the newest stamp seen minus
+        input_latency_s, every tracked vehicle's state interpolated to that instant."""
         t0 = time.perf_counter()
         p = self.params
         try:
@@ -289,35 +318,70 @@ class PredictorNode(Node):
         except Exception as exc:  # noqa: BLE001
             self._count_once("unreadable message", f"unreadable message ({type(exc).__name__}: {exc})")
             return
-        stamp, frame = ob[0], ob[1]
-        tol = p["odometry_sync_tolerance_s"]
-        if self._odom_stamp is not None and not abs(stamp - self._odom_stamp[0]) <= tol:
-            self._flush_odometry(t0)
-        if self._odom_stamp is None:
-            self._odom_stamp = (stamp, frame, msg.header)
-        if ob[2] in self._odom:            # the same vehicle twice in one cycle: the first one counts
-            self._count_once("vehicle id repeated in one odometry cycle",
-                             "vehicle id repeated in one odometry cycle (the first message is used)")
-            return
-        self._odom[ob[2]] = ob
-        if self._odom_prev_ids and self._odom_prev_ids <= set(self._odom):
-            self._flush_odometry(t0)  # every vehicle of the previous cycle has reported: answer now
+        try:
+            stamp, frame, vid = ob[0], ob[1], ob[2]
+            a = np.array(ob[3:9], dtype=np.float64).reshape(1, 6)
+            reasons = [convert.REASON_TWIST] if not np.isfinite(a[0, 3]) else None  # Odometry always has a twist
+            batch = Batch([vid], a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], reasons)
+            problem = convert.stamp_problem(msg.header.stamp)
+            if problem:
+                self.predictor.reject(stamp, batch, problem, cause=problem)
+                self._log_once(problem, f"message rejected: {problem}")
+                return
+            if p["frame_id"] and frame != p["frame_id"]:
+                reason = f"frame_id {frame!r} is not the expected {p['frame_id']!r}"
+                self.predictor.reject(stamp, batch, reason, cause="wrong frame_id")
+                self._log_once("wrong frame_id", f"message rejected: {reason}")
+                return
+            res = self.predictor.observe(stamp, batch)
+            if not res.accepted:
+                self._log_once(res.message_cause, f"message rejected: {res.message_reason}")
+            for r, n in res.rejected.items():
+                self._log_once(r, f"{n} vehicle(s): {r}")
+            for r, n in res.notices.items():
+                self._log_once(r, f"{n} vehicle(s): {r}", prefix="input problem: ")
+            if res.accepted:
+                self._odom_header = msg.header
+                self._odometry_cycles(t0)
+        except Exception as exc:  # noqa: BLE001 - log, count, restart the windows, keep running
+            key = f"internal error {type(exc).__name__}"
+            self.predictor.rejections[key] += 1
+            if key not in self._warned:
+                self._warned.add(key)
+                self.get_logger().error(f"odometry input failed ({type(exc).__name__}: {exc}); all windows "
+                                        f"restarted; logged once per kind:\n{traceback.format_exc()}")
+            self.predictor.restart()
+            self._next_cycle = -math.inf
 
-    def _flush_odometry(self, t0: float) -> None:
-        if self._odom_stamp is None:
+    def _odometry_cycles(self, t0: float) -> None:
+        """Run the cycle that is due by the newest stamp (cycles that a gap in the feed skipped are not
+        made up: they are counted as skipped_cycles)."""
+        p = self.params
+        period = 1.0 / p["output_rate_hz"]
+        due_at = self.predictor.newest_stamp - p["input_latency_s"]
+        if not math.isfinite(self._next_cycle) or due_at < self._next_cycle - 1.0 - period \
+                or due_at > self._next_cycle + 30.0:
+            self._next_cycle = math.floor(due_at / period + 1e-6) * period      # first cycle or the clock jumped
+        if due_at + 1e-6 * period < self._next_cycle:
             return
-        stamp, frame, header = self._odom_stamp
-        obs = list(self._odom.values())
-        self._odom_prev_ids = set(self._odom)
-        self._odom = {}
-        self._odom_stamp = None
-        a = np.array([o[3:9] for o in obs], dtype=np.float64).reshape(-1, 6)
-        bad_twist = ~np.isfinite(a[:, 3])        # Odometry always carries a twist: NaN is not "unknown"
-        reasons = [convert.REASON_TWIST if b else "" for b in bad_twist] if bad_twist.any() else None
-        batch = Batch([o[2] for o in obs], a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], reasons)
-        frames = {o[1] for o in obs}
-        self._cycle(header, stamp, frame if len(frames) == 1 else "<mixed frames>", batch, t0,
-                    convert.stamp_problem(header.stamp))
+        k = math.floor(due_at / period + 1e-6)
+        t = k * period
+        skipped = int(round((t - self._next_cycle) / period))
+        if skipped > 0:
+            self.predictor.counters["skipped_cycles"] += skipped
+        self._next_cycle = t + period
+        header = Header(stamp=convert.sec_to_stamp(t), frame_id=p["frame_id"] or self._odom_header.frame_id)
+        try:
+            ans = self.predictor.cycle(t)
+            for r, n in ans.notices.items():
+                self._log_once(r, f"{n} vehicle(s): {r}", prefix="input problem: ")
+            batch = Batch(ans.ids, ans.x, ans.y, ans.heading, np.full(len(ans.ids), np.nan),
+                          np.full(len(ans.ids), p["odometry_length"]), np.full(len(ans.ids), p["odometry_width"]))
+        except Exception as exc:  # noqa: BLE001
+            batch = Batch([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
+            self._internal_error(exc, header, t, header.frame_id, batch, answered=False)
+            return
+        self._publish(ans, batch, header, t, t0)
 
     # ------------------------------------------------------------------ the cycle
     def _cycle(self, in_header: Header, stamp: float, frame: str, batch: Batch, t0: float, problem: str = "") -> None:
@@ -346,23 +410,28 @@ class PredictorNode(Node):
                                                   f"{self.lane_map.name!r} (answered with STATUS_OFF_MAP; "
                                                   "counted as off_map in the diagnostics)", prefix="")
             header = Header(stamp=in_header.stamp, frame_id=p["frame_id"] or frame)
-            self._last_header = header
-            out = convert.answer_to_msg(ans, header, self.model_id)
-            self.pub.publish(out)
-            published = True
-            self.answered += 1
-            dt_ms = (time.perf_counter() - t0) * 1e3
-            self._cycle_ms.append(dt_ms)
-            self._period_ms.append(dt_ms)
-            if self.marker_pub is not None and _due(self._last_markers, stamp, p["marker_period_s"]) \
-                    and self.marker_pub.get_subscription_count() > 0:
-                self._last_markers = stamp
-                self.marker_pub.publish(convert.markers(ans, batch, header))
-            if _due(self._last_diag, stamp, p["diagnostics_period_s"]):
-                self._last_diag = stamp
-                self._publish_diagnostics(header)
+            published = self._publish(ans, batch, header, stamp, t0)
         except Exception as exc:  # noqa: BLE001 - log, count, answer, restart the windows, keep running
             self._internal_error(exc, in_header, stamp, frame, batch, answered=published)
+
+    def _publish(self, ans, batch: Batch, header: Header, stamp: float, t0: float) -> bool:
+        """Publish an answer (and the markers and diagnostics that are due)."""
+        p = self.params
+        self._last_header = header
+        out = convert.answer_to_msg(ans, header, self.model_id)
+        self.pub.publish(out)
+        self.answered += 1
+        dt_ms = (time.perf_counter() - t0) * 1e3
+        self._cycle_ms.append(dt_ms)
+        self._period_ms.append(dt_ms)
+        if self.marker_pub is not None and _due(self._last_markers, stamp, p["marker_period_s"]) \
+                and self.marker_pub.get_subscription_count() > 0:
+            self._last_markers = stamp
+            self.marker_pub.publish(convert.markers(ans, batch, header))
+        if _due(self._last_diag, stamp, p["diagnostics_period_s"]):
+            self._last_diag = stamp
+            self._publish_diagnostics(header)
+        return True
 
     def _internal_error(self, exc: Exception, in_header: Header, stamp, frame, batch, answered: bool) -> None:
         key = f"internal error {type(exc).__name__}"
@@ -404,6 +473,7 @@ class PredictorNode(Node):
             "predictions": pr.counters["predictions"], "not_ready": pr.counters["not_ready"],
             "off_map": pr.counters["off_map"], "evicted": pr.counters["evicted"],
             "time_resets": pr.counters["time_resets"], "inputs_rejected": rejected, "model": self.model_id,
+            "late_observations": pr.counters["late_observations"], "skipped_cycles": pr.counters["skipped_cycles"],
         }
         values["wrong_type_publishers"] = len(self._bad_types_now)
         for r, n in sorted(pr.rejections.items()):

@@ -1,35 +1,8 @@
-"""The live prediction cycle, without ROS: observations at one stamp in, one answer per vehicle out.
-
-`OnlinePredictor.update(stamp, batch)` is what the node runs for every input message. It keeps a
-small fixed-size history per tracked vehicle in numpy arrays (no per-vehicle objects) and applies
-the same rule as the offline pipeline (windows.py), so a replayed recording gives the offline
-windows:
-
-1. validate the message (stamp) and every vehicle (id, finite values, sizes, speed, and any
-   problem the message conversion found, `Batch.reasons`); rejected vehicles are counted by
-   reason and answered with STATUS_INVALID_INPUT. A message with more valid vehicles than
-   `max_vehicles` is not rejected whole: the vehicles already tracked come first, then new ones
-   in message order, up to `max_vehicles`; the others are answered with STATUS_INVALID_INPUT
-   (reason "beyond max_vehicles ..."), so the cost of one cycle stays bounded;
-2. append each accepted observation to its vehicle's raw history; the smoothed state is the mean
-   of its observations in (t - smooth_s, t];
-3. compute the feature rows of all accepted vehicles at once (features.compute_rows: surrounding
-   vehicles are the others of the same message), and their emission log-densities under all
-   intention models; store both in the vehicle's row history (rows closer together than
-   `row_spacing_s` are thinned);
-4. for each vehicle, the window steps t - (T-1-k) * step_s take the stored row at that time
-   (within `time_tolerance_s`), or interpolate between the stored rows around it (emissions of
-   interpolated rows computed fresh), or are missing; then one forward pass scores all vehicles
-   under all models (models/scorer.py) and the decision gives probabilities;
-5. vehicles unseen for longer than `stale_s` (by stamps) are dropped.
-
-Time comes only from the stamps given to `update`. Stamps that go backwards by less than
-`reset_backward_s`, are zero, negative or not finite are rejected (the whole message); a message
-repeating the previous stamp is accepted, but a vehicle already observed at that stamp is rejected
-as a duplicate observation; a jump of more than `reset_backward_s`
-backwards or `max_forward_jump_s` forwards is rejected too, unless `confirm_jump_messages`
-consecutive messages agree on the new time, which then resets all windows (a looped or restarted
-recording).
+"""The previous live cycle (exact-hit windows; driving_intention/online.py up to commit 5ce40d3), kept
+only as the side-by-side baseline of `driving-intention bench` (node_cycle: "previous code path").
+The node does not use it: a window step counted only when an observation lay within
+time_tolerance_s of it, and stamps were ordered per message (issue 16: it went silent on other
+rates, jitter and asynchronous V2V). Its input checks and answers are those of that version.
 """
 from __future__ import annotations
 
@@ -39,11 +12,11 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .features import RegionParams, Snapshot, compute_rows
-from .lanes import LaneMap
-from .models.model import IntentionModel
-from .models.scorer import Scorer
-from .windows import TIME_EPS
+from ..features import RegionParams, Snapshot, compute_rows
+from ..lanes import LaneMap
+from ..models.model import IntentionModel
+from ..models.scorer import Scorer
+from ..resample import TIME_EPS
 
 # status codes (same values as driving_intention_msgs/VehicleIntention)
 STATUS_OK, STATUS_INSUFFICIENT_HISTORY, STATUS_OFF_MAP, STATUS_INVALID_INPUT = 0, 1, 2, 3
@@ -257,9 +230,9 @@ class OnlinePredictor:
             self._prior_weight = np.exp(s - s.max())
         self.region = RegionParams(**(self.cfg.region or model.meta.get("settings", {}).get("region") or {}))
         self.scorer = Scorer(model)
-        from .models.decision import context_columns
+        from ..models.decision import context_columns
         self._context = bool(context_columns(model))
-        from .features import columns
+        from ..features import columns
         self.n_feat = len(columns(model.feature_set))
         span = (self.cfg.window_steps - 1) * self.cfg.step_s + self.cfg.step_s
         row_len = int(math.ceil(span / max(self.cfg.row_spacing_s, 1e-3))) + 2

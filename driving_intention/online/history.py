@@ -1,0 +1,178 @@
+"""Per-vehicle history of the live cycle, in arrays indexed by slot (no per-vehicle objects).
+
+Two stores per vehicle:
+
+* **observations** -- its last ``history_len`` stamped observations (x, y, cos/sin of the heading,
+  speed), sorted by stamp, newest last. In-order observations are appended for all vehicles of a
+  cycle at once; an observation older than the vehicle's newest (asynchronous V2V, a late array)
+  is put in its place when it is at most ``reorder_allowance_s`` older and not a duplicate, else
+  refused (`OnlinePredictor` counts why). States at any time come from resample.states_at, the
+  rule the offline windows use.
+* **grid rows** -- a ring of the feature rows, emission log-densities and lanes of the vehicle
+  at grid times (multiples of ``grid_s``), so a window step is computed once, not in every cycle.
+  An entry is *final* when it was computed with an observation at or after its time (its state
+  was interpolated, not extrapolated) or with a gap on both sides; a provisional entry (the
+  newest step, extrapolated) is computed again when the vehicle has new observations.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..resample import TIME_EPS, States, states_at
+
+EMPTY_K = np.iinfo(np.int64).min
+UNKNOWN = 255
+
+
+class VehicleHistory:
+    def __init__(self, n_feat: int, C: int, Q: int, history_len: int = 64, ring: int = 48, capacity: int = 64):
+        self.n_feat, self.C, self.Q = n_feat, C, Q
+        self.K, self.R = history_len, ring
+        self.slot: dict[str, int] = {}
+        self.free: list[int] = []
+        self.cap = 0
+        self._alloc(capacity)
+
+    # ------------------------------------------------------------------ slots
+    def _alloc(self, cap: int) -> None:
+        old = self.cap
+
+        def g(name, shape, fill, dtype=np.float64):
+            a = getattr(self, name, None)
+            b = np.full((cap,) + shape, fill, dtype=dtype)
+            if a is not None:
+                b[:old] = a
+            setattr(self, name, b)
+        K, R = self.K, self.R
+        g("obs_t", (K,), -np.inf)
+        g("obs_v", (K, 5), np.nan)
+        g("newest", (), -np.inf)
+        g("first", (), np.inf)
+        g("ck", (R,), EMPTY_K, np.int64)          # grid index held by each ring place
+        g("cfinal", (R,), False, bool)
+        g("csrc", (R,), -np.inf)                   # the vehicle's newest stamp when the entry was computed
+        g("ccov", (R,), False, bool)
+        g("cexact", (R,), False, bool)
+        g("cextrap", (R,), False, bool)
+        g("crows", (R, self.n_feat), np.nan)
+        g("clogb", (R, self.C, self.Q), np.nan)
+        g("clane", (R,), -1, np.int64)
+        g("prev_int", (), UNKNOWN, np.int64)
+        g("length", (), 4.5)
+        g("width", (), 1.8)
+        self.free.extend(range(cap - 1, old - 1, -1))
+        self.cap = cap
+
+    def slots_for(self, ids: list) -> np.ndarray:
+        out = np.empty(len(ids), dtype=np.int64)
+        for i, vid in enumerate(ids):
+            s = self.slot.get(vid)
+            if s is None:
+                if not self.free:
+                    self._alloc(self.cap * 2)
+                s = self.free.pop()
+                self.slot[vid] = s
+                self.clear(np.array([s]))
+            out[i] = s
+        return out
+
+    def known(self, ids: list) -> np.ndarray:
+        """Slot of each id, -1 for vehicles not tracked."""
+        return np.fromiter((self.slot.get(v, -1) for v in ids), dtype=np.int64, count=len(ids))
+
+    def clear(self, slots: np.ndarray) -> None:
+        self.obs_t[slots] = -np.inf
+        self.obs_v[slots] = np.nan
+        self.newest[slots] = -np.inf
+        self.first[slots] = np.inf
+        self.ck[slots] = EMPTY_K
+        self.cfinal[slots] = False
+        self.prev_int[slots] = UNKNOWN
+
+    def drop(self, ids: list) -> None:
+        for vid in ids:
+            s = self.slot.pop(vid)
+            self.clear(np.array([s]))
+            self.free.append(s)
+
+    def reset(self) -> None:
+        self.drop(list(self.slot))
+
+    def __len__(self) -> int:
+        return len(self.slot)
+
+    def tracked_slots(self) -> tuple[list, np.ndarray]:
+        ids = list(self.slot)
+        return ids, np.fromiter((self.slot[i] for i in ids), dtype=np.int64, count=len(ids))
+
+    # ------------------------------------------------------------------ observations
+    def append(self, slots: np.ndarray, t: float, vals: np.ndarray) -> None:
+        """Observations at stamp ``t`` newer than each vehicle's newest (one per slot, vals (n, 5))."""
+        if slots.size == 0:
+            return
+        ot = self.obs_t[slots]
+        ov = self.obs_v[slots]
+        ot[:, :-1] = ot[:, 1:]
+        ov[:, :-1] = ov[:, 1:]
+        ot[:, -1] = t
+        ov[:, -1] = vals
+        self.obs_t[slots] = ot
+        self.obs_v[slots] = ov
+        self.newest[slots] = t
+        self.first[slots] = np.minimum(self.first[slots], t)
+
+    def insert(self, slot: int, t: float, val: np.ndarray) -> None:
+        """One observation older than the vehicle's newest, put in its place (the oldest falls out)."""
+        ot = self.obs_t[slot]
+        pos = int(np.searchsorted(ot, t))          # ot[pos - 1] < t < ot[pos]
+        if pos == 0:
+            return                                 # older than everything kept
+        self.obs_t[slot, :pos - 1] = ot[1:pos]
+        self.obs_v[slot, :pos - 1] = self.obs_v[slot, 1:pos]
+        self.obs_t[slot, pos - 1] = t
+        self.obs_v[slot, pos - 1] = val
+        self.first[slot] = min(self.first[slot], t)
+
+    def has_observation_at(self, slot: int, t: float) -> bool:
+        return bool(np.any(np.abs(self.obs_t[slot] - t) <= TIME_EPS))
+
+    def neighbours(self, slot: int, t: float) -> tuple[np.ndarray | None, float, np.ndarray | None, float]:
+        """The vehicle's observations just before and after ``t`` (value, stamp), None where there is none."""
+        ot = self.obs_t[slot]
+        pos = int(np.searchsorted(ot, t))
+        lo = (self.obs_v[slot, pos - 1], float(ot[pos - 1])) if pos > 0 and np.isfinite(ot[pos - 1]) else (None, -np.inf)
+        hi = (self.obs_v[slot, pos], float(ot[pos])) if pos < self.K else (None, np.inf)
+        return lo[0], lo[1], hi[0], hi[1]
+
+    def states(self, slots: np.ndarray, q: np.ndarray, smooth_s: float, max_gap_s: float,
+               max_extrapolation_s: float) -> States:
+        """Smoothed states of vehicles ``slots`` at times ``q`` (one each; resample.states_at)."""
+        return states_at(self.obs_t[slots], self.obs_v[slots], q, smooth_s, max_gap_s, max_extrapolation_s)
+
+    # ------------------------------------------------------------------ grid rows
+    def cached(self, slots: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """(N, W) bool: the entry of grid index k[n, w] of vehicle slots[n] can be used as it is."""
+        p = k % self.R
+        s = slots[:, None]
+        hit = self.ck[s, p] == k
+        return hit & (self.cfinal[s, p] | (self.csrc[s, p] == self.newest[slots][:, None]))
+
+    def store(self, slots: np.ndarray, k: np.ndarray, st: States, rows: np.ndarray, logb: np.ndarray,
+              lane: np.ndarray, final: np.ndarray) -> None:
+        p = k % self.R
+        self.ck[slots, p] = k
+        self.cfinal[slots, p] = final
+        self.csrc[slots, p] = self.newest[slots]
+        self.ccov[slots, p] = st.covered
+        self.cexact[slots, p] = st.exact
+        self.cextrap[slots, p] = st.extrapolated
+        self.crows[slots, p] = rows
+        self.clogb[slots, p] = logb
+        self.clane[slots, p] = lane
+
+    def gather(self, slots: np.ndarray, k: np.ndarray):
+        """The window entries (N, W, ...) of grid indices k (N, W)."""
+        p = k % self.R
+        s = slots[:, None]
+        return (self.ccov[s, p], self.cexact[s, p], self.cextrap[s, p], self.crows[s, p], self.clogb[s, p],
+                self.clane[s, p])

@@ -1,0 +1,553 @@
+"""The live prediction cycle, without ROS: stamped observations in, one answer per vehicle out.
+
+Two ways in, one cycle:
+
+* `OnlinePredictor.update(stamp, batch)` -- one TrackedVehicleArray: its vehicles are observed
+  and answered at once, one answer per message.
+* `OnlinePredictor.observe(stamp, batch)` + `OnlinePredictor.cycle(t)` -- per-vehicle input
+  (V2V Odometry): every message is observed when it arrives, whatever its order; the node runs a
+  cycle of its own (every 1 / output_rate_hz of stamp time) that answers every tracked vehicle
+  with its state interpolated to the same instant.
+
+A cycle at time t:
+
+1. the window ends at the grid time g nearest to t (a multiple of ``grid_s``); its steps are
+   g - (T-1-k) * step_s, k = 0 ... T-1;
+2. each vehicle's state at a step is resampled from its own observations (resample.py: the same
+   rule as the offline windows, so any feed rate and any jitter give the windows of an exact 10 Hz
+   feed of the same motion, up to interpolation error): interpolated between observations at
+   most ``max_gap_s`` apart, extrapolated by at most ``max_extrapolation_s`` after the newest one,
+   else the step is missing (marginalised by the scorer);
+3. feature rows at a step are computed from the states of all tracked vehicles at that instant
+   (surrounding vehicles compare vehicles at the same time) and kept per vehicle in a ring of grid
+   rows (online/history.py), with their emission log-densities under all intention models, so
+   each step is computed once (an extrapolated one again when new observations arrive);
+4. one forward pass scores all vehicles under all models (models/scorer.py) and the decision gives
+   probabilities; a vehicle is answered STATUS_OK when at least ``min_covered_steps`` steps, the
+   newest among them, are covered.
+
+Input checks (online/validation.py) come first: a message's stamp against the feed's clock, every
+vehicle's values; then order per vehicle: an observation newer than the vehicle's newest is
+appended, one older by at most ``reorder_allowance_s`` is put in its place ("late observation",
+counted as a notice), an older one or a repeat of a stamp is refused and counted. Refused vehicles
+are answered STATUS_INVALID_INPUT with the reason. More valid vehicles than ``max_vehicles`` in a
+message: the tracked ones first, then new ones in message order; the others are refused.
+A vehicle unseen for ``stale_s`` (by stamps, against the newest stamp of the feed) is dropped; a
+jump no vehicle can make, or a gap longer than ``stale_s``, restarts its history.
+
+Time comes only from the stamps given to `update` / `observe` / `cycle`.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..features import RegionParams, Snapshot, columns, compute_rows
+from ..lanes import LaneMap
+from ..models.model import IntentionModel
+from ..models.scorer import Scorer
+from ..resample import TIME_EPS
+from .config import ConfigError, OnlineConfig  # noqa: F401 (re-exported)
+from .history import UNKNOWN, VehicleHistory
+from .validation import Batch, StampGate, vehicle_reasons
+
+# status codes (same values as driving_intention_msgs/VehicleIntention)
+STATUS_OK, STATUS_INSUFFICIENT_HISTORY, STATUS_OFF_MAP, STATUS_INVALID_INPUT = 0, 1, 2, 3
+LEFT, RIGHT, KEEP = 0, 1, 2
+
+LATE = "late observation (older than the vehicle's newest; put in its place)"
+TOO_LATE = "observation older than the vehicle's newest by more than reorder_allowance_s"
+DUPLICATE = "duplicate observation (vehicle already seen at this stamp)"
+JUMP = "position jump (history restarted)"
+LATE_JUMP = "late observation implies an impossible speed"
+
+
+def limit_blas_threads(n: int = 1):
+    """Run the numpy BLAS on ``n`` threads (the node and its benchmark call this at start); returns
+    the limiter (``.restore_original_limits()`` undoes it) or None.
+
+    The per-cycle matrices are small (a few hundred rows): a second BLAS thread buys nothing and,
+    when the cores are shared with the tracker or a publisher, its spin-waiting made the soak's
+    cycle p99 2.3x slower (25-28 ms against 11-12 ms, `driving-intention soak --messages 6000`
+    with and without OPENBLAS_NUM_THREADS=1 at commit 515663e, before this function existed)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:                      # scikit-learn brings threadpoolctl; without it, leave as is
+        return None
+    return threadpool_limits(limits=n, user_api="blas")
+
+
+@dataclass
+class Answer:
+    """The prediction cycle's result (arrays aligned with ``ids``)."""
+
+    stamp: float
+    ids: list
+    status: np.ndarray
+    reason: list
+    intention: np.ndarray
+    prob: np.ndarray
+    loglik: np.ndarray
+    steps_observed: np.ndarray        # covered steps with an observation at the step time
+    steps_interpolated: np.ndarray    # covered steps interpolated (or, the newest, extrapolated)
+    lane_id: list
+    accepted: bool = True
+    message_reason: str = ""
+    rejected: Counter = field(default_factory=Counter)
+    message_cause: str = ""          # a fixed key for message_reason (counting, logging once per cause)
+    notices: Counter = field(default_factory=Counter)   # events that are not rejections (restarts, late data)
+    window_end: float = math.nan     # the grid time the windows end at
+    x: np.ndarray | None = None      # state at the window end (NaN where not covered)
+    y: np.ndarray | None = None
+    heading: np.ndarray | None = None
+
+
+class OnlinePredictor:
+    def __init__(self, model: IntentionModel, lane_map: LaneMap, config: OnlineConfig | None = None):
+        self.lane_map = lane_map
+        self.cfg = (config or OnlineConfig()).validate(model)
+        self.model = model
+        # class log-prior shift: p(c) <- p(c) exp(s_c) / sum; works the same for every decision
+        # (bayes: a change of the priors; logistic: a shift of the intercepts)
+        self._prior_weight = None
+        if self.cfg.log_prior is not None and any(float(v) != 0.0 for v in self.cfg.log_prior):
+            s = np.asarray(self.cfg.log_prior, dtype=np.float64)
+            self._prior_weight = np.exp(s - s.max())
+        self.region = RegionParams(**(self.cfg.region or model.meta.get("settings", {}).get("region") or {}))
+        self.scorer = Scorer(model)
+        from ..models.decision import context_columns
+        self._context = bool(context_columns(model))
+        self._target_only = model.feature_set.startswith("target.")
+        self.n_feat = len(columns(model.feature_set))
+        span_k = (self.cfg.window_steps - 1) * self.cfg.grid_per_step + 1
+        self.history = VehicleHistory(self.n_feat, self.scorer.C, self.scorer.Q, history_len=self.cfg.history_len,
+                                      ring=span_k + 8)
+        self.gate = StampGate(self.cfg)
+        self.counters = Counter()
+        self.rejections = Counter()
+        self._notices = Counter()
+        self._pending: dict = {}          # observe(): vehicles whose latest message was refused -> reason
+        self._recency: float | None = None   # update(): surrounding vehicles must be in the newest message
+        self.over_limit_reason = f"beyond max_vehicles = {self.cfg.max_vehicles} vehicles in one message"
+
+    @property
+    def table(self) -> VehicleHistory:       # the name of earlier versions
+        return self.history
+
+    @property
+    def tracked(self) -> int:
+        return len(self.history)
+
+    @property
+    def newest_stamp(self) -> float:
+        return self.gate.newest
+
+    # ------------------------------------------------------------------ public
+    def update(self, stamp: float, batch: Batch) -> Answer:
+        """One message of all vehicles at ``stamp`` (TrackedVehicleArray): observe and answer them."""
+        batch.check_shapes()
+        self.counters["messages"] += 1
+        self._notices = Counter()
+        ok, reason = self._gate(stamp)
+        if not ok:
+            self.rejections[reason] += 1
+            return self._reject_message(stamp, batch, reason)
+        valid, reasons = self._accept(stamp, batch)
+        n = len(batch)
+        ans = self._blank(stamp, batch.ids, reasons)
+        acc = np.flatnonzero(valid)
+        if acc.size:
+            slots = self.history.known([batch.ids[i] for i in acc])
+            self._recency = TIME_EPS
+            try:
+                part = self._answer(stamp, slots)
+            finally:
+                self._recency = None
+            for name in ("status", "intention", "prob", "loglik", "steps_observed", "steps_interpolated",
+                         "x", "y", "heading"):
+                getattr(ans, name)[acc] = getattr(part, name)
+            for j, i in enumerate(acc):
+                ans.reason[i] = part.reason[j]
+                ans.lane_id[i] = part.lane_id[j]
+            ans.window_end = part.window_end
+        else:
+            ans.window_end = self._grid_time(stamp)
+        assert len(ans.ids) == n
+        self._evict()
+        ans.rejected = Counter(r for r in reasons if r)
+        ans.notices = self._notices
+        return ans
+
+    def observe(self, stamp: float, batch: Batch) -> Answer:
+        """Observations of per-vehicle input (Odometry), answered later by `cycle`. The result says what
+        was refused (status STATUS_INVALID_INPUT and a reason per refused vehicle, 0 = accepted)."""
+        batch.check_shapes()
+        self.counters["messages"] += 1
+        self._notices = Counter()
+        ok, reason = self._gate(stamp)
+        if not ok:
+            self.rejections[reason] += 1
+            for vid in batch.ids:
+                self._pending[vid] = reason
+            return self._reject_message(stamp, batch, reason)
+        valid, reasons = self._accept(stamp, batch)
+        for i, vid in enumerate(batch.ids):
+            if valid[i]:
+                self._pending.pop(vid, None)
+            elif isinstance(vid, str) and vid:
+                self._pending[vid] = reasons[i]
+        ans = self._blank(stamp, batch.ids, reasons)
+        ans.status[valid] = STATUS_OK
+        self._evict()
+        ans.rejected = Counter(r for r in reasons if r)
+        ans.notices = self._notices
+        return ans
+
+    def cycle(self, t: float) -> Answer:
+        """Answer every tracked vehicle at time ``t`` (per-vehicle input); vehicles whose latest message
+        was refused since the last cycle are answered STATUS_INVALID_INPUT."""
+        self.counters["cycles"] += 1
+        self._notices = Counter()
+        self._evict(t)
+        ids, slots = self.history.tracked_slots()
+        pend = self._pending
+        self._pending = {}
+        keep = np.fromiter((vid not in pend for vid in ids), dtype=bool, count=len(ids))
+        ids_ok = [vid for vid, k in zip(ids, keep) if k]
+        part = self._answer(t, slots[keep]) if keep.any() else None
+        out_ids = ids_ok + list(pend)
+        ans = self._blank(t, out_ids, [""] * len(ids_ok) + [pend[v] for v in pend])
+        if part is not None:
+            m = len(ids_ok)
+            for name in ("status", "intention", "prob", "loglik", "steps_observed", "steps_interpolated",
+                         "x", "y", "heading"):
+                getattr(ans, name)[:m] = getattr(part, name)
+            ans.reason[:m] = part.reason
+            ans.lane_id[:m] = part.lane_id
+        ans.window_end = self._grid_time(t)
+        ans.notices = self._notices
+        return ans
+
+    def reject(self, stamp: float, batch: Batch, reason: str, cause: str) -> Answer:
+        """Answer a message that the caller refuses as a whole (e.g. in the wrong frame): every vehicle
+        gets STATUS_INVALID_INPUT with ``reason``; counted once under ``cause``. With per-vehicle input
+        the next `cycle` answers its vehicles so too."""
+        self.counters["messages"] += 1
+        self.rejections[cause] += 1
+        for vid in batch.ids:
+            if isinstance(vid, str) and vid:
+                self._pending[vid] = reason
+        return self._reject_message(stamp, batch, reason, cause)
+
+    def restart(self) -> None:
+        """Forget every vehicle's history (after an internal error, the state is not trusted)."""
+        self.history.reset()
+        self.gate.reset()
+        self._pending.clear()
+        self.counters["restarts"] += 1
+
+    def set_lane_map(self, lane_map: LaneMap) -> None:
+        """Use another lane map from now on; every window restarts (lane ids change meaning)."""
+        self.lane_map = lane_map
+        self.history.reset()
+        self.counters["lane_map_changes"] += 1
+
+    # ------------------------------------------------------------------ input
+    def _gate(self, stamp) -> tuple[bool, str]:
+        ok, reason, reset = self.gate.check(stamp)
+        if reset:
+            self.history.reset()
+            self.counters["time_resets"] += 1
+        return ok, reason
+
+    def _accept(self, stamp: float, b: Batch) -> tuple[np.ndarray, list]:
+        """Validate, order per vehicle, limit, and take in the observations; (accepted mask, reasons)."""
+        cfg = self.cfg
+        H = self.history
+        reasons = vehicle_reasons(b, cfg)
+        n = len(b)
+        valid = np.array([r == "" for r in reasons], dtype=bool)
+        idx = np.flatnonzero(valid)
+        slots = H.known([b.ids[i] for i in idx]) if idx.size else np.zeros(0, dtype=np.int64)
+        newest = np.where(slots >= 0, H.newest[np.maximum(slots, 0)], -np.inf)
+        late = (slots >= 0) & (stamp <= newest + TIME_EPS)
+        for j in np.flatnonzero(late):
+            s = int(slots[j])
+            i = idx[j]
+            if stamp < newest[j] - cfg.reorder_allowance_s:
+                reasons[i] = TOO_LATE
+            elif H.has_observation_at(s, stamp):
+                reasons[i] = DUPLICATE
+            if reasons[i]:
+                valid[i] = False
+        if int(valid.sum()) > cfg.max_vehicles:
+            self._limit(b, valid, reasons)
+        idx = np.flatnonzero(valid)
+        if idx.size == 0:
+            self._count(reasons)
+            return valid, reasons
+        slots = H.slots_for([b.ids[i] for i in idx])
+        H.length[slots] = b.length[idx]
+        H.width[slots] = b.width[idx]
+        vals = np.stack([b.x[idx], b.y[idx], np.cos(b.heading[idx]), np.sin(b.heading[idx]), b.speed[idx]], axis=1)
+        in_order = ~(H.newest[slots] >= stamp - TIME_EPS)
+        if in_order.any():
+            self._append(stamp, slots[in_order], vals[in_order])
+        for j in np.flatnonzero(~in_order):
+            if not self._insert_late(int(slots[j]), stamp, vals[j]):
+                reasons[idx[j]] = LATE_JUMP
+                valid[idx[j]] = False
+        self._count(reasons)
+        return valid, reasons
+
+    def _count(self, reasons: list) -> None:
+        for r in reasons:
+            if r:
+                self.rejections[r] += 1
+
+    def _limit(self, b: Batch, valid: np.ndarray, reasons: list) -> None:
+        """Keep at most max_vehicles valid vehicles: tracked ones first, then new ones, each in message
+        order; the others are rejected (their cost would make every later answer late)."""
+        idx = np.flatnonzero(valid)
+        known = np.fromiter((b.ids[i] in self.history.slot for i in idx), dtype=bool, count=idx.size)
+        order = np.r_[idx[known], idx[~known]]
+        for i in order[self.cfg.max_vehicles:]:
+            valid[i] = False
+            reasons[i] = self.over_limit_reason
+
+    def _append(self, t: float, slots: np.ndarray, vals: np.ndarray) -> None:
+        cfg = self.cfg
+        H = self.history
+        lt = H.newest[slots]
+        dt = t - lt
+        has_prev = np.isfinite(lt) & (dt > 0)
+        last = H.obs_v[slots, -1]
+        dist = np.where(has_prev, np.hypot(vals[:, 0] - last[:, 0], vals[:, 1] - last[:, 1]), 0.0)
+        implied = np.where(has_prev, dist / np.where(has_prev, dt, 1.0), 0.0)
+        # a jump no vehicle can make (or a long gap): start the vehicle's history afresh
+        jump = has_prev & (implied > cfg.max_speed_mps)
+        gap = np.isfinite(lt) & (dt > cfg.stale_s)
+        restart = jump | gap
+        if jump.any():
+            self.rejections[JUMP] += int(jump.sum())
+            self._notices[JUMP] += int(jump.sum())
+        if restart.any():
+            H.clear(slots[restart])
+            has_prev &= ~restart
+        unknown = np.isnan(vals[:, 4])
+        fill = unknown & has_prev & (dt <= cfg.max_gap_s)
+        if fill.any():
+            vals = vals.copy()
+            vals[fill, 4] = implied[fill]
+        H.append(slots, t, vals)
+
+    def _insert_late(self, slot: int, t: float, val: np.ndarray) -> bool:
+        H = self.history
+        lo, tlo, hi, thi = H.neighbours(slot, t)
+        for nb, tn in ((lo, tlo), (hi, thi)):
+            if nb is not None and math.isfinite(tn) and abs(t - tn) > 0:
+                if math.hypot(val[0] - nb[0], val[1] - nb[1]) / abs(t - tn) > self.cfg.max_speed_mps:
+                    return False
+        if math.isnan(val[4]) and lo is not None and t - tlo <= self.cfg.max_gap_s:
+            val = val.copy()
+            val[4] = math.hypot(val[0] - lo[0], val[1] - lo[1]) / (t - tlo)
+        H.insert(slot, t, val)
+        self.counters["late_observations"] += 1
+        self._notices[LATE] += 1
+        return True
+
+    def _evict(self, t: float | None = None) -> None:
+        H = self.history
+        if not H.slot:
+            return
+        now = self.gate.newest if t is None else max(t, self.gate.newest)
+        ids, slots = H.tracked_slots()
+        stale = [ids[j] for j in np.flatnonzero(now - H.newest[slots] > self.cfg.stale_s)]
+        if stale:
+            H.drop(stale)
+            self.counters["evicted"] += len(stale)
+
+    # ------------------------------------------------------------------ the cycle
+    def _grid_k(self, t: float) -> int:
+        return int(math.floor(t / self.cfg.grid_s + 0.5))
+
+    def _grid_time(self, t: float) -> float:
+        return self._grid_k(t) * self.cfg.grid_s
+
+    def _window_k(self, t: float, n: int) -> np.ndarray:
+        cfg = self.cfg
+        k_end = self._grid_k(t)
+        ks = k_end - (cfg.window_steps - 1 - np.arange(cfg.window_steps)) * cfg.grid_per_step
+        return np.broadcast_to(ks, (n, cfg.window_steps))
+
+    def _ensure_rows(self, slots: np.ndarray, kk: np.ndarray) -> None:
+        """Compute the grid rows of (slot, grid index) pairs that are not usable from the ring."""
+        H = self.history
+        cfg = self.cfg
+        need = ~H.cached(slots, kk)
+        if not need.any():
+            return
+        a, w = np.nonzero(need)
+        ps = slots[a]
+        pk = kk[a, w]
+        # a pair may appear twice (not with one window per vehicle, but be safe): compute it once
+        key = ps * (1 << 40) + (pk - pk.min())
+        _, first = np.unique(key, return_index=True)
+        ps, pk = ps[first], pk[first]
+        g = pk * cfg.grid_s
+        st = H.states(ps, g, cfg.smooth_s, cfg.max_gap_s, cfg.max_extrapolation_s)
+        newest = H.newest[ps]
+        final = (newest >= g - TIME_EPS) | (H.first[ps] > g + TIME_EPS)
+        rows = np.full((ps.size, self.n_feat), np.nan)
+        lane = np.full(ps.size, -1, dtype=np.int64)
+        cov = np.flatnonzero(st.covered)
+        if cov.size:
+            if self._target_only:
+                groups = [cov]
+            else:
+                order = cov[np.argsort(pk[cov], kind="stable")]
+                groups = np.split(order, np.flatnonzero(np.diff(pk[order])) + 1)
+            for grp in groups:
+                r, ln = self._rows_of(ps[grp], g[grp], st, grp)
+                rows[grp] = r
+                lane[grp] = ln
+        logb = np.full((ps.size, self.scorer.C, self.scorer.Q), np.nan)
+        if cov.size:
+            logb[cov] = self.scorer.log_emissions(rows[cov])
+        H.store(ps, pk, st, rows, logb, lane, final)
+
+    def _rows_of(self, ps: np.ndarray, g: np.ndarray, st, grp: np.ndarray):
+        """Feature rows of the pairs ``grp`` (all at one grid time unless the set is target-only)."""
+        H = self.history
+        lengths, widths = H.length[ps], H.width[ps]
+        if self._target_only:
+            snap = Snapshot(st.x[grp], st.y[grp], st.heading[grp], st.speed[grp], lengths, widths)
+            rows = compute_rows(self.lane_map, snap, self.model.feature_set, self.region)
+            return rows.values, rows.lane
+        # surrounding vehicles: every tracked vehicle's state at the same instant
+        cfg = self.cfg
+        _, all_slots = H.tracked_slots()
+        others = np.setdiff1d(all_slots, ps)
+        ctx = H.states(others, np.full(others.size, g[0]), cfg.smooth_s, cfg.max_gap_s, cfg.max_extrapolation_s)
+        keep = ctx.covered
+        if self._recency is not None:
+            # one message holds every vehicle there is: a vehicle missing from the newest one has left
+            # (its state is not extrapolated into the scene); observed at or after g, it was there
+            nw = H.newest[others]
+            keep &= (nw >= g[0] - TIME_EPS) | (nw >= self.gate.newest - self._recency)
+        o = others[keep]
+        snap = Snapshot(np.r_[st.x[grp], ctx.x[keep]], np.r_[st.y[grp], ctx.y[keep]],
+                        np.r_[st.heading[grp], ctx.heading[keep]], np.r_[st.speed[grp], ctx.speed[keep]],
+                        np.r_[lengths, H.length[o]], np.r_[widths, H.width[o]])
+        rows = compute_rows(self.lane_map, snap, self.model.feature_set, self.region)
+        m = grp.size
+        return rows.values[:m], rows.lane[:m]
+
+    def _answer(self, t: float, slots: np.ndarray) -> Answer:
+        """Predict the vehicles ``slots`` at time ``t`` (all tracked, observations taken in)."""
+        cfg = self.cfg
+        H = self.history
+        N = slots.size
+        W = cfg.window_steps
+        kk = np.ascontiguousarray(self._window_k(t, N))
+        self._ensure_rows(slots, kk)
+        cov, exact, extrap, rows_w, logb_w, lane_w = H.gather(slots, kk)
+        present = cov & np.all(np.isfinite(logb_w), axis=(2, 3))
+        n_cov = present.sum(1)
+        n_exact = (present & exact).sum(1)
+        newest_ok = present[:, -1]
+        # the lane now: at the newest covered step (off the map a step is covered but has no emissions)
+        last = W - 1 - np.argmax(cov[:, ::-1], axis=1)
+        any_c = cov.any(axis=1)
+        any_p = present.any(axis=1)
+        lane = np.where(any_c, lane_w[np.arange(N), last], -1)
+        first = np.argmax(present, axis=1)
+        first_lane = np.where(any_p, lane_w[np.arange(N), first], -1).astype(np.int64)
+        on_map = lane >= 0
+        lm = self.lane_map
+        fl_ok = first_lane >= 0
+        # a change to a side is possible if the lane at the end or at the start of the window has a
+        # neighbour there (the same rule as samples.py); nothing is masked off the map
+        hl = ~on_map | lm.has_left[np.maximum(lane, 0)] | (fl_ok & lm.has_left[np.maximum(first_lane, 0)])
+        hr = ~on_map | lm.has_right[np.maximum(lane, 0)] | (fl_ok & lm.has_right[np.maximum(first_lane, 0)])
+        enough = (n_cov >= cfg.min_covered_steps) & newest_ok
+        score = enough & on_map
+        ll = np.full((N, 3), np.nan)
+        prob = np.full((N, 3), np.nan)
+        if score.any():
+            rows_s = None
+            if self._context:
+                rows_s = rows_w[score].copy()
+                rows_s[~present[score]] = np.nan
+            ll[score], prob[score], _ = self.scorer.decide_logb(logb_w[score], present[score], hl[score], hr[score],
+                                                                rows=rows_s)
+        if self._prior_weight is not None:
+            prob = prob * self._prior_weight[None, :]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                prob = prob / prob.sum(axis=1, keepdims=True)
+        good = score & np.all(np.isfinite(prob), axis=1)
+        status = np.where(cov[:, -1] & ~on_map, STATUS_OFF_MAP,
+                          np.where(good, STATUS_OK, STATUS_INSUFFICIENT_HISTORY))
+        best = self._intention(slots, prob, good)
+        prob[~good] = np.nan
+        ll[~good] = np.nan
+        reason = []
+        lane_ids = []
+        names = [ln.lane_id for ln in lm.lanes]
+        for j in range(N):
+            s = status[j]
+            if s == STATUS_OFF_MAP:
+                reason.append("not on any lane of the lane map")
+            elif s == STATUS_INSUFFICIENT_HISTORY:
+                if not newest_ok[j]:
+                    reason.append(f"no state at the window end (last observation more than max_extrapolation_s = "
+                                  f"{cfg.max_extrapolation_s:g} s before it)")
+                else:
+                    reason.append(f"{n_cov[j]} of {W} window steps covered (min_covered_steps = "
+                                  f"{cfg.min_covered_steps})")
+            else:
+                reason.append("")
+            lane_ids.append(names[lane[j]] if lane[j] >= 0 else "")
+        self.counters["predictions"] += int(good.sum())
+        self.counters["not_ready"] += int((status == STATUS_INSUFFICIENT_HISTORY).sum())
+        self.counters["off_map"] += int((status == STATUS_OFF_MAP).sum())
+        end_state = H.states(slots, np.full(N, kk[0, -1] * cfg.grid_s), cfg.smooth_s, cfg.max_gap_s,
+                             cfg.max_extrapolation_s) if N else None
+        return Answer(t, [None] * N, status, reason, np.where(good, best, UNKNOWN), prob, ll,
+                      n_exact, n_cov - n_exact, lane_ids, window_end=float(kk[0, -1] * cfg.grid_s) if N else math.nan,
+                      x=end_state.x if N else np.zeros(0), y=end_state.y if N else np.zeros(0),
+                      heading=end_state.heading if N else np.zeros(0))
+
+    def _intention(self, slots, prob, good) -> np.ndarray:
+        H = self.history
+        best = np.where(good, np.argmax(np.where(good[:, None], np.nan_to_num(prob, nan=-1.0), 0.0), axis=1), UNKNOWN)
+        h = self.cfg.hysteresis
+        if h > 0:
+            prev = H.prev_int[slots].astype(np.int64)
+            has = good & (prev != UNKNOWN)
+            pp = np.where(has, prob[np.arange(len(prob)), np.where(has, prev, 0)], 0.0)
+            pb = np.where(good, prob[np.arange(len(prob)), np.where(good, best, 0)], 0.0)
+            stay = has & (pb - pp < h)
+            best = np.where(stay, prev, best)
+        H.prev_int[slots] = np.where(good, best, H.prev_int[slots])
+        return best
+
+    # ------------------------------------------------------------------ answers
+    def _blank(self, stamp: float, ids: list, reasons: list) -> Answer:
+        n = len(ids)
+        return Answer(stamp, list(ids), np.full(n, STATUS_INVALID_INPUT, dtype=np.int64), list(reasons),
+                      np.full(n, UNKNOWN, dtype=np.int64), np.full((n, 3), np.nan), np.full((n, 3), np.nan),
+                      np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), [""] * n,
+                      x=np.full(n, np.nan), y=np.full(n, np.nan), heading=np.full(n, np.nan))
+
+    def _reject_message(self, stamp, batch: Batch, reason: str, cause: str | None = None) -> Answer:
+        ans = self._blank(stamp, batch.ids, [reason] * len(batch))
+        ans.accepted = False
+        ans.message_reason = reason
+        ans.rejected = Counter({reason: len(batch)})
+        ans.message_cause = cause or reason
+        ans.window_end = self._grid_time(stamp) if isinstance(stamp, (int, float)) and math.isfinite(stamp) else math.nan
+        return ans
