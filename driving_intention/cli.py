@@ -7,7 +7,10 @@
     driving-intention inspect  MODEL.npz
     driving-intention lanemap  (--ngsim-12ft | --commonroad FILE.xml) --out FILE.yaml
     driving-intention bag      --data DIR --out BAG [--storage mcap|sqlite3] [--lane-map FILE]
+                               [--rate HZ] [--jitter-ms J] [--drop P] [--latency-jitter-ms L] [--seed S]
+                               [--input-type tracked_vehicles|odometry]
     driving-intention replay   BAG --json OUT.json [--rate R | --fast] [--plots DIR] [--model MODEL.npz]
+    driving-intention feeds    --data DIR [--feed NAME ...] [--folds 5] [--out-dir .cache/feeds] [--json OUT.json]
     driving-intention simulate --out DIR [--minutes M] [--seed S]
     driving-intention bench    --json OUT.json [--quick]
     driving-intention demo     [--out out/demo] [--minutes 3] [--seed 1]
@@ -206,7 +209,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", required=True, type=Path, help="bag folder to write")
     b.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
     b.add_argument("--lane-map", type=Path, help="lane map for sources that carry none (e.g. an Odometry bag)")
-    b.add_argument("--topic", default="/tracked_vehicles", help="topic of the TrackedVehicleArray messages")
+    b.add_argument("--topic", default="/tracked_vehicles",
+                   help="input topic (default /tracked_vehicles; /v2v/odometry with --input-type odometry)")
+    from .ros.bag import add_feed_arguments
+    add_feed_arguments(b)
     b.set_defaults(func=_delegate("driving_intention.ros.bag", "cmd_bag"))
 
     r = sub.add_parser("replay", help="replay a bag through the live predictor node and score its answers")
@@ -218,7 +224,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--rate", type=float, default=None, help="publish at this multiple of real time")
     g.add_argument("--fast", action="store_true", help="as fast as the node answers (default)")
     r.add_argument("--domain-id", type=int, default=None)
+    r.add_argument("--lane-map", type=Path, help="lane map for bags that carry none (someone else's tracker)")
     r.set_defaults(func=_delegate("driving_intention.ros.replay", "cmd_replay"))
+
+    fd = sub.add_parser("feeds", help="k-fold CV through the live node under feed variants (rates, jitter, loss, V2X)")
+    from .feeds import add_arguments as feeds_arguments
+    feeds_arguments(fd)
+    fd.set_defaults(func=_delegate("driving_intention.feeds", "cmd_feeds"))
 
     sm = sub.add_parser("simulate", help="simulate highway traffic with Eclipse SUMO")
     sm.add_argument("--out", required=True, type=Path)

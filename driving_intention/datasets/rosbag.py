@@ -12,7 +12,10 @@ Two kinds of bags are read:
   maps, times (restored bit for bit where the bag says it can be) and states (headings through the
   pose quaternion, so to ~1e-15 rad). A per-vehicle set that the bag merged into one timeline
   (NGSIM CSV: one vehicle per file, all on one map and clock) is split back into its one-vehicle
-  scenes.
+  scenes. A bag written with feed options (``bag --rate/--jitter-ms/--drop/--latency-jitter-ms/
+  --input-type odometry``) gives back the RE-TIMED tracks (what the bag holds: Odometry messages each
+  at its own stamp, no grouping); its ground truth's ``samples`` are the original data's samples,
+  which replay scores (`ground_truth_samples`).
 * **Foreign bags** with standard or our types and no ground truth: ``nav_msgs/msg/Odometry``
   (one vehicle per message, ``child_frame_id`` = vehicle id, pose in the map frame; messages whose
   stamps lie within `ODOM_SYNC_S` of the first of a group form one snapshot at that first stamp)
@@ -53,6 +56,7 @@ TRACKED_TYPE = "driving_intention_msgs/msg/TrackedVehicleArray"
 ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
 STRING_TYPE = "std_msgs/msg/String"
 INPUT_TOPIC = "/tracked_vehicles"
+ODOMETRY_TOPIC = "/v2v/odometry"      # Odometry bags of `driving-intention bag --input-type odometry`
 LANE_MAP_TOPIC = "/lane_map"
 GROUND_TRUTH_TOPIC = "/driving_intention/ground_truth"
 GROUND_TRUTH_FORMAT = "driving_intention/bag_ground_truth"
@@ -350,7 +354,10 @@ def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, pro
                 "the rest of the bag is not read")
     if input_type == ODOMETRY_TYPE:
         for seg in segments:
-            f, o, d = _group_odometry(seg, odom_obs[seg.index], problem)
+            # our own Odometry bags (ground truth present, `bag --input-type odometry`) keep every message's
+            # stamp: their vehicles are de-synchronised on purpose; foreign ones are grouped into snapshots
+            f, o, d = (_ungrouped_odometry if gt is not None else _group_odometry)(seg, odom_obs[seg.index],
+                                                                                   problem)
             frames += f
             n_obs += o
             dup += d
@@ -410,6 +417,29 @@ def _group_odometry(seg: BagSegment, obs: list, problem=None) -> tuple[int, int,
     seg.first_ns = obs[0][0]
     seg.last_ns = start
     return frames, n, dup
+
+
+def _ungrouped_odometry(seg: BagSegment, obs: list, problem=None) -> tuple[int, int, int]:
+    """Odometry messages of a bag with ground truth: every message an observation at its own stamp."""
+    if not obs:
+        return 0, 0, 0
+    obs.sort(key=lambda o: o[0])
+    frames_of = seg.lane_map.frame_id if seg.lane_map is not None else None
+    n = 0
+    for ns, vid, x, y, yaw, sp, frame in obs:
+        if frames_of is not None and frame and frame != frames_of:
+            text = (f"Odometry of {vid!r} at {ns} ns is in frame {frame!r}, the lane map's frame is "
+                    f"{frames_of!r} (poses must be in the map frame)")
+            if problem is None:
+                raise BagError(text)
+            problem(text)
+            continue
+        seg.obs.setdefault(vid, []).append((ns, x, y, yaw, sp, DEFAULT_LENGTH_M, DEFAULT_WIDTH_M))
+        n += 1
+    seg.frames = len({o[0] for o in obs})
+    seg.first_ns = obs[0][0]
+    seg.last_ns = obs[-1][0]
+    return seg.frames, n, 0
 
 
 def _track(vid: str, rows: list, offset_ns: int, method: str, dt: float | None, size=None) -> tuple[Track, int]:
@@ -541,3 +571,30 @@ def _scenes_of_foreign_bag(segments: list[BagSegment], folder: Path, input_type:
 
 def _natural(s: str):
     return (0, int(s), "") if s.isdigit() else (1, 0, s)
+
+
+def ground_truth_samples(gt: dict | None):
+    """The original data's samples listed in a feed bag's ground truth (``samples``), as a SampleSet
+    without windows (X of shape (n, 0, 0): what scoring needs, not what a model needs), and their window
+    ends in bag stamps [ns]; None when the ground truth lists none (exact bags: samples are rebuilt)."""
+    from ..samples import SampleSet
+
+    if not gt or not isinstance(gt.get("samples"), dict):
+        return None
+    g = gt["samples"]
+    cols = list(g.get("columns", []))
+    rows = g.get("rows", [])
+    try:
+        col = {c: [r[cols.index(c)] for r in rows] for c in
+               ("scene", "group", "vehicle", "t_end", "stamp_ns", "label", "h", "lane_id", "has_left", "has_right")}
+    except (ValueError, IndexError, TypeError) as exc:
+        raise BagError(f"the ground truth's samples are malformed ({exc})") from None
+    n = len(rows)
+    obj = lambda k: np.array(col[k], dtype=object)  # noqa: E731
+    s = SampleSet(np.zeros((n, 0, 0)), np.array(col["label"], dtype=np.int64),
+                  np.array([np.nan if h is None else float(h) for h in col["h"]], dtype=np.float64),
+                  obj("group"), obj("scene"), obj("vehicle"), np.array(col["t_end"], dtype=np.float64),
+                  obj("lane_id"), np.array(col["has_left"], dtype=bool), np.array(col["has_right"], dtype=bool),
+                  "labels-only", ())
+    s.meta = {"source": "ground truth samples", "smooth_s": g.get("smooth_s")}
+    return s, np.array(col["stamp_ns"], dtype=np.int64)

@@ -1,6 +1,8 @@
 """Dataset folders (or foreign Odometry bags) -> a self-contained rosbag2, with ``rosbags`` only.
 
     driving-intention bag --data DIR --out BAG [--storage mcap|sqlite3] [--lane-map FILE] [--topic T]
+                          [--rate HZ] [--jitter-ms J] [--drop P] [--latency-jitter-ms L] [--seed S]
+                          [--input-type tracked_vehicles|odometry]
 
 No rclpy here: conversion works without a ROS runtime. The bag holds
 
@@ -26,6 +28,32 @@ one after another: scene i is shifted by an offset (a multiple of 0.5 s, so the 
 is kept) that starts it `SCENE_GAP_S` after scene i-1 ended (longer than the node's stale_s, so
 every track is dropped between scenes); the first starts at `BASE_S`, so no stamp is ever zero.
 bag stamp = original time + offset, per scene, in the ground truth.
+
+Feeds (`Feed`; without any feed option the bag is byte for byte the exact feed above). Real feeds are
+not the data's exact 10 Hz, so the input messages can be re-timed, all randomness from
+``numpy.random.default_rng(seed)`` (the same seed gives the same bag):
+
+* ``--rate HZ``: samples at ``first stamp of the segment + k / rate`` (arrays) with positions, speed and
+  heading (on the circle: interpolated cos / sin) interpolated linearly; a track is sampled only inside
+  its own time span and not across a gap of more than `FILL_GAP_S`. Arrays are written on the whole grid
+  (empty ones where no vehicle is present). Without ``--rate`` the data's own times are kept.
+* ``--jitter-ms J``: each stamp moved by uniform noise in [-J, +J] ms (arrays: one per message; the
+  states stay those of the nominal time, as with a badly stamped sensor); stamps are kept strictly
+  increasing per vehicle (a stamp jittered to or before its predecessor is moved just after it).
+* ``--drop P``: each message dropped with probability P (a whole array; each Odometry message
+  independently).
+* ``--latency-jitter-ms L``: record (log) time = stamp + uniform [0, L] ms; messages are written in
+  record-time order, so they can arrive out of stamp order, as over a real network.
+* ``--input-type odometry``: one ``nav_msgs/msg/Odometry`` per vehicle and sample on `ODOMETRY_TOPIC`
+  (header.frame_id = the lane map's frame, child_frame_id = vehicle id, pose position + yaw quaternion,
+  twist.twist.linear.x = speed), the vehicles de-synchronised: each gets its own clock phase uniform in
+  [0, 1/rate) (rate default 10 Hz), its samples at t0_vehicle + phase + k / rate.
+
+A re-timed bag's ground truth adds ``feed`` (the settings) and ``samples``: the EVALUATION.md samples
+of the ORIGINAL scenes (scene, group, vehicle, window end t_end and in bag stamps, label, h, lane,
+has_left / has_right), identical for every feed of the same data, which replay.py scores; its scenes'
+``observations`` / ``first_ns`` / ``last_ns`` describe what the bag holds (``original_*`` the data).
+Reading such a bag back (datasets/rosbag.py) gives the re-timed tracks.
 """
 from __future__ import annotations
 
@@ -39,7 +67,8 @@ from pathlib import Path
 import numpy as np
 
 from ..datasets.rosbag import (GROUND_TRUTH_FORMAT, GROUND_TRUTH_TOPIC, GROUND_TRUTH_VERSION, INPUT_TOPIC,
-                               LANE_MAP_TOPIC, NS, STRING_TYPE, TRACKED_TYPE, stamp_ns, time_restore_method)
+                               LANE_MAP_TOPIC, NS, ODOMETRY_TOPIC, ODOMETRY_TYPE, STRING_TYPE, TRACKED_TYPE, stamp_ns,
+                               time_restore_method)
 from ..lanes import LaneMap
 from ..tracks import Scene
 
@@ -56,6 +85,74 @@ GROUND_TRUTH_FILE = "ground_truth.json"
 
 class BagWriteError(ValueError):
     """Bad input for a bag (existing output, unknown storage, colliding vehicle ids, ...)."""
+
+
+# ---------------------------------------------------------------------- feed settings
+INPUT_TYPES = ("tracked_vehicles", "odometry")
+DEFAULT_RATE_HZ = 10.0        # odometry feeds without --rate
+MIN_STEP_NS = 1_000           # jittered stamps of one vehicle stay at least this far apart
+
+
+@dataclass(frozen=True)
+class Feed:
+    """How the data is fed (module docstring, "Feeds"). The default is the exact feed: every observation
+    of the data at its own time, no loss, recorded at its stamp (the bag of every earlier version)."""
+
+    rate: float | None = None          # resample to this rate [Hz]; None = the data's own times
+    jitter_ms: float = 0.0             # each stamp moved by U[-J, +J] ms
+    drop: float = 0.0                  # each message dropped with this probability
+    latency_jitter_ms: float = 0.0     # record (log) time = stamp + U[0, L] ms; messages in record order
+    seed: int = 0                      # numpy.random.default_rng(seed): the same seed gives the same bag
+    input_type: str = "tracked_vehicles"   # tracked_vehicles (TrackedVehicleArray) | odometry (nav_msgs/Odometry)
+
+    @property
+    def exact(self) -> bool:
+        return (self.rate is None and self.jitter_ms == 0 and self.drop == 0 and self.latency_jitter_ms == 0
+                and self.input_type == "tracked_vehicles")
+
+    @property
+    def period_s(self) -> float | None:
+        """The nominal feed period (None: the data's own spacing)."""
+        if self.rate is not None:
+            return 1.0 / self.rate
+        return 1.0 / DEFAULT_RATE_HZ if self.input_type == "odometry" else None
+
+    def validate(self) -> "Feed":
+        def bad(text):
+            raise BagWriteError(f"feed: {text}")
+        if self.input_type not in INPUT_TYPES:
+            bad(f"--input-type must be one of {', '.join(INPUT_TYPES)}, got {self.input_type!r}")
+        if self.rate is not None and not (math.isfinite(self.rate) and 0.1 <= self.rate <= 1000):
+            bad(f"--rate must be in [0.1, 1000] Hz, got {self.rate}")
+        for name in ("jitter_ms", "latency_jitter_ms"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= 10_000):
+                bad(f"--{name.replace('_', '-')} must be in [0, 10000] ms, got {v}")
+        if not (math.isfinite(self.drop) and 0 <= self.drop < 1):
+            bad(f"--drop must be in [0, 1), got {self.drop}")
+        if int(self.seed) != self.seed:
+            bad(f"--seed must be an integer, got {self.seed}")
+        return self
+
+    def to_dict(self) -> dict:
+        return {"rate_hz": self.rate, "jitter_ms": self.jitter_ms, "drop": self.drop,
+                "latency_jitter_ms": self.latency_jitter_ms, "seed": int(self.seed), "input_type": self.input_type,
+                "period_s": self.period_s}
+
+    def describe(self) -> str:
+        if self.exact:
+            return "exact (the data's own times, no loss)"
+        parts = [self.input_type, f"{self.rate:g} Hz" if self.rate else
+                 (f"{DEFAULT_RATE_HZ:g} Hz" if self.input_type == "odometry" else "the data's times")]
+        if self.input_type == "odometry":
+            parts.append("each vehicle on its own clock phase")
+        if self.jitter_ms:
+            parts.append(f"stamp jitter +-{self.jitter_ms:g} ms")
+        if self.drop:
+            parts.append(f"{self.drop:.0%} dropped")
+        if self.latency_jitter_ms:
+            parts.append(f"latency 0-{self.latency_jitter_ms:g} ms")
+        return ", ".join(parts) + f", seed {int(self.seed)}"
 
 
 # ---------------------------------------------------------------------- types and QoS
@@ -180,6 +277,16 @@ class _Encoder:
         msg = self.Array(header=self.header(ns, frame_id), vehicles=out)
         return bytes(self.ts.serialize_cdr(msg, TRACKED_TYPE))
 
+    def odometry(self, ns: int, frame_id: str, vid, x, y, h, v) -> bytes:
+        T = self.ts.types
+        pose = self.Pose(position=self.Point(x=float(x), y=float(y), z=0.0),
+                         orientation=self.Quaternion(x=0.0, y=0.0, z=math.sin(h / 2.0), w=math.cos(h / 2.0)))
+        twist = self.Twist(linear=self.Vector3(x=float(v), y=0.0, z=0.0), angular=self.zero3)
+        msg = T[ODOMETRY_TYPE](header=self.header(ns, frame_id), child_frame_id=str(vid),
+                               pose=self.PoseCov(pose=pose, covariance=self.zero36),
+                               twist=self.TwistCov(twist=twist, covariance=self.zero36))
+        return bytes(self.ts.serialize_cdr(msg, ODOMETRY_TYPE))
+
     def string(self, text: str) -> bytes:
         return bytes(self.ts.serialize_cdr(self.String(data=text), STRING_TYPE))
 
@@ -212,19 +319,157 @@ def _segment_frames(seg: Segment, fill_gap_s: float = FILL_GAP_S):
     return frames, fillers
 
 
-def _events(scene: Scene) -> list[dict]:
-    from ..samples import LABELS, label_series
+def _events(scene: Scene, with_samples: bool = False):
+    """The scene's lane-change events (and, ``with_samples``, its EVALUATION.md samples, target.v1)."""
+    from ..samples import LABELS, label_series, scene_samples
     from ..windows import scene_series
 
     rel = scene.lane_map.relation_matrix
     out = []
-    for s in scene_series(scene, "target.v1"):
+    series = scene_series(scene, "target.v1")
+    for s in series:
         events, _, _ = label_series(s, rel)
         for e in events:
             out.append({"vehicle": e.vehicle_id, "t_c": e.t_c, "direction": LABELS[e.label],
                         "from_lane": scene.lane_map.lanes[e.from_lane].lane_id,
                         "to_lane": scene.lane_map.lanes[e.to_lane].lane_id})
+    if not with_samples:
+        return out
+    return out, scene_samples(scene, "target.v1", series=series)
+
+
+# ---------------------------------------------------------------------- feeds
+@dataclass
+class _FeedSegment:
+    """The messages of one segment under a feed: (record_ns, stamp_ns, [vehicle tuples]) in record order."""
+
+    records: list
+    fillers: int = 0
+    per_vehicle: dict = field(default_factory=dict)    # vehicle id -> [count, first stamp, last stamp]
+
+
+class _TrackSampler:
+    """States of one track at arbitrary bag times: linear in x, y, speed; heading on the circle."""
+
+    def __init__(self, tr, off: int):
+        self.tr = tr
+        self.ns = np.array([off + stamp_ns(t) for t in tr.t], dtype=np.int64)
+        self.c, self.s = np.cos(tr.heading), np.sin(tr.heading)
+
+    def at(self, ns: np.ndarray):
+        """(mask, x, y, heading, speed) at times ns (inside the track's span and not across a gap of more
+        than FILL_GAP_S between two observations)."""
+        ns = np.asarray(ns, dtype=np.int64)
+        t0 = self.ns[0]
+        rel = (self.ns - t0) / NS
+        q = (ns - t0) / NS
+        inside = (ns >= self.ns[0]) & (ns <= self.ns[-1])
+        if self.ns.size > 1:
+            j = np.clip(np.searchsorted(self.ns, ns, side="right"), 1, self.ns.size - 1)
+            gap = (self.ns[j] - self.ns[j - 1]) > stamp_ns(FILL_GAP_S)
+            on = (self.ns[j - 1] == ns) | (self.ns[j] == ns)
+            inside &= ~gap | on
+        tr = self.tr
+        h = np.arctan2(np.interp(q, rel, self.s), np.interp(q, rel, self.c))
+        return inside, np.interp(q, rel, tr.x), np.interp(q, rel, tr.y), h, np.interp(q, rel, tr.speed)
+
+
+def _increasing(ns: np.ndarray) -> np.ndarray:
+    """ns made strictly increasing (by at least MIN_STEP_NS) with the least upward moves."""
+    if ns.size < 2:
+        return ns
+    i = np.arange(ns.size, dtype=np.int64) * MIN_STEP_NS
+    return np.maximum.accumulate(ns - i) + i
+
+
+def _noise(rng, n: int, feed: Feed):
+    """Per message: stamp jitter [ns], kept (not dropped), latency [ns]; always drawn in this order."""
+    jit = np.rint(rng.uniform(-feed.jitter_ms, feed.jitter_ms, n) * 1e6).astype(np.int64) if feed.jitter_ms \
+        else np.zeros(n, dtype=np.int64)
+    keep = rng.random(n) >= feed.drop
+    lat = np.rint(rng.uniform(0.0, feed.latency_jitter_ms, n) * 1e6).astype(np.int64) if feed.latency_jitter_ms \
+        else np.zeros(n, dtype=np.int64)
+    return jit, keep, lat
+
+
+def _feed_segment(seg: Segment, frames: list, feed: Feed, rng) -> _FeedSegment:
+    """The messages of a segment under ``feed`` (see the module docstring, "Feeds")."""
+    samplers = [(_TrackSampler(tr, off)) for _, sc, off in seg.scenes for tr in sc.tracks if len(tr)]
+    per: dict = {}
+
+    def note(vid, ns):
+        c = per.get(vid)
+        if c is None:
+            per[vid] = [1, ns, ns]
+        else:
+            c[0] += 1
+            c[1] = min(c[1], ns)
+            c[2] = max(c[2], ns)
+
+    records = []
+    fillers = 0
+    if feed.input_type == "tracked_vehicles":
+        if feed.rate is None:             # the data's own frames (fillers included), states as observed
+            nominal = np.array([ns for ns, _ in frames], dtype=np.int64)
+            content = [[(tr.vehicle_id, tr.x[i], tr.y[i], tr.heading[i], tr.speed[i], tr.length, tr.width)
+                        for _, tr, i in refs] for _, refs in frames]
+        else:
+            period = stamp_ns(1.0 / feed.rate)
+            lo = min(int(sp.ns[0]) for sp in samplers)
+            hi = max(int(sp.ns[-1]) for sp in samplers)
+            nominal = lo + np.arange((hi - lo) // period + 1, dtype=np.int64) * period
+            content = [[] for _ in nominal]
+            for sp in samplers:
+                k0 = int(-(-(sp.ns[0] - lo) // period))
+                k1 = int((sp.ns[-1] - lo) // period)
+                if k1 < k0:
+                    continue
+                ks = np.arange(k0, k1 + 1)
+                m, x, y, h, v = sp.at(nominal[ks])
+                tr = sp.tr
+                for q in np.flatnonzero(m):
+                    content[ks[q]].append((tr.vehicle_id, x[q], y[q], h[q], v[q], tr.length, tr.width))
+        jit, keep, lat = _noise(rng, nominal.size, feed)
+        stamps = _increasing(nominal + jit)
+        for q in np.flatnonzero(keep):
+            vs = content[q]
+            st = int(stamps[q])
+            records.append((st + int(lat[q]), st, vs))
+            fillers += not vs
+            for vv in vs:
+                note(vv[0], st)
+    else:                                  # odometry: one message per vehicle and sample, own clock phase
+        period = stamp_ns(feed.period_s)
+        for sp in samplers:
+            phase = int(rng.integers(0, period))
+            t0 = int(sp.ns[0]) + phase
+            n = max(0, (int(sp.ns[-1]) - t0) // period + 1)
+            nominal = t0 + np.arange(n, dtype=np.int64) * period
+            m, x, y, h, v = sp.at(nominal)
+            jit, keep, lat = _noise(rng, n, feed)
+            stamps = _increasing(nominal + jit)
+            tr = sp.tr
+            for q in np.flatnonzero(m & keep):
+                st = int(stamps[q])
+                records.append((st + int(lat[q]), st, [(tr.vehicle_id, x[q], y[q], h[q], v[q], tr.length, tr.width)]))
+                note(tr.vehicle_id, st)
+    records.sort(key=lambda r: (r[0], r[1]))
+    return _FeedSegment(records, fillers, per)
+
+
+def _sample_rows(sc: Scene, samples, off: int) -> list:
+    """Ground-truth rows of a scene's samples (GT_SAMPLE_COLUMNS)."""
+    out = []
+    for i in range(len(samples)):
+        h = float(samples.h[i])
+        out.append([sc.scene_id, str(sc.group), str(samples.vehicle[i]), float(samples.t_end[i]),
+                    off + stamp_ns(samples.t_end[i]), int(samples.y[i]), None if math.isnan(h) else h,
+                    str(samples.lane_id[i]), bool(samples.has_left[i]), bool(samples.has_right[i])])
     return out
+
+
+GT_SAMPLE_COLUMNS = ("scene", "group", "vehicle", "t_end", "stamp_ns", "label", "h", "lane_id", "has_left",
+                     "has_right")
 
 
 def _jsonable(o):
@@ -245,10 +490,15 @@ def _jsonable(o):
 
 # ---------------------------------------------------------------------- writing
 def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic: str = INPUT_TOPIC,
-              source: dict | None = None, merge: bool | None = None, progress: bool = False) -> dict:
-    """Write scenes as a self-contained bag (module docstring); returns a summary dict."""
+              source: dict | None = None, merge: bool | None = None, progress: bool = False,
+              feed: Feed | None = None) -> dict:
+    """Write scenes as a self-contained bag (module docstring); returns a summary dict.
+
+    ``feed`` (default: exact) re-times the input messages (module docstring, "Feeds")."""
     from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
+    feed = (feed or Feed()).validate()
+    exact = feed.exact
     out = Path(out)
     plugins = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
     if storage not in plugins:
@@ -258,6 +508,10 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
                             "another --out)")
     if not topic.startswith("/"):
         topic = "/" + topic
+    odometry = feed.input_type == "odometry"
+    if odometry and topic == INPUT_TOPIC:
+        topic = ODOMETRY_TOPIC
+    msgtype = ODOMETRY_TYPE if odometry else TRACKED_TYPE
     if topic in (LANE_MAP_TOPIC, GROUND_TRUTH_TOPIC):
         raise BagWriteError(f"--topic {topic} is reserved for the lane map / ground truth")
     segments, merged = plan_segments(scenes, merge=merge)
@@ -266,54 +520,91 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
     for seg in segments:
         frames, fillers = _segment_frames(seg)
         frame_plan.append((frames, fillers))
-    first_ns = frame_plan[0][0][0][0]
+    feed_plan = None
+    if not exact:
+        rng = np.random.default_rng(int(feed.seed))
+        feed_plan = [_feed_segment(seg, frames, feed, rng) for seg, (frames, _) in zip(segments, frame_plan)]
+        if any(not fs.records for fs in feed_plan):
+            raise BagWriteError("a segment has no input message left under this feed (every message dropped?)")
+        first_ns = feed_plan[0].records[0][0]
+    else:
+        first_ns = frame_plan[0][0][0][0]
     if first_ns <= 2_000_000:
         raise BagWriteError("the data's first stamp is too close to zero for a bag (the node rejects zero stamps)")
 
     # ground truth
     lane_map_files = {}
     gsegs, gscenes = [], []
-    it = [(seg, sc, off) for seg in segments for (_, sc, off) in seg.scenes]
+    it = [(k, seg, sc, off) for k, seg in enumerate(segments) for (_, sc, off) in seg.scenes]
     if progress:
         from ..progress import bar as tqdm
         it = tqdm(it, desc="lane-change events", unit="scene", leave=False)
     events_total = {"left": 0, "right": 0}
-    for seg, sc, off in it:
+    sample_rows = []
+    for k, seg, sc, off in it:
         tracks = [tr for tr in sc.tracks if len(tr)]
-        method, exact = time_restore_method([tr.t for tr in tracks], sc.dt)
-        ev = _events(sc)
+        method, exact_times = time_restore_method([tr.t for tr in tracks], sc.dt)
+        if exact:
+            ev = _events(sc)
+        else:
+            ev, smp = _events(sc, with_samples=True)
+            sample_rows.extend(_sample_rows(sc, smp, off))
         for e in ev:
             e["stamp_ns"] = off + stamp_ns(e["t_c"])
             events_total[e["direction"]] += 1
         ns_first = off + min(stamp_ns(tr.t_start) for tr in tracks)
         ns_last = off + max(stamp_ns(tr.t_end) for tr in tracks)
-        gscenes.append({
+        entry = {
             "scene_id": sc.scene_id, "group": sc.group, "source": sc.source, "dt": sc.dt,
             "meta": _jsonable(sc.meta), "segment": seg.index, "time_offset_ns": off, "time_offset_s": off / NS,
-            "time_restore": method, "times_exact": exact, "first_ns": ns_first, "last_ns": ns_last,
+            "time_restore": method, "times_exact": exact_times, "first_ns": ns_first, "last_ns": ns_last,
             "t_start": sc.t_start, "t_end": sc.t_end, "lane_map_id": seg.lane_map_id,
             "vehicles": [tr.vehicle_id for tr in tracks],
             "sizes": {tr.vehicle_id: [tr.length, tr.width] for tr in tracks},
-            "observations": int(sum(len(tr) for tr in tracks)), "events": ev})
-    for seg, (frames, fillers) in zip(segments, frame_plan):
+            "observations": int(sum(len(tr) for tr in tracks)), "events": ev}
+        if not exact:       # what the bag holds of this scene under the feed (read back: datasets/rosbag.py)
+            per = feed_plan[k].per_vehicle
+            fed = [per[tr.vehicle_id] for tr in tracks if tr.vehicle_id in per]
+            entry.update({
+                "original_first_ns": ns_first, "original_last_ns": ns_last,
+                "original_observations": entry["observations"], "original_time_restore": method,
+                "vehicles": [tr.vehicle_id for tr in tracks if tr.vehicle_id in per],
+                "observations": int(sum(c[0] for c in fed)),
+                "first_ns": min((c[1] for c in fed), default=ns_first),
+                "last_ns": max((c[2] for c in fed), default=ns_last),
+                "time_restore": "ns", "times_exact": False})
+        gscenes.append(entry)
+    for k, (seg, (frames, fillers)) in enumerate(zip(segments, frame_plan)):
         fname = f"{LANE_MAP_DIR}/{seg.lane_map_id}.json"
         lane_map_files[seg.lane_map_id] = fname
-        gsegs.append({"index": seg.index, "lane_map_id": seg.lane_map_id, "lane_map_name": seg.lane_map.name,
-                      "lane_map_file": fname, "lanes": len(seg.lane_map.lanes),
-                      "time_offset_ns": seg.scenes[0][2] if len(seg.scenes) == 1 else 0,
-                      "first_stamp_ns": frames[0][0], "last_stamp_ns": frames[-1][0],
-                      "frames": len(frames), "filler_frames": fillers,
-                      "scenes": [sc.scene_id for _, sc, _ in seg.scenes]})
+        g = {"index": seg.index, "lane_map_id": seg.lane_map_id, "lane_map_name": seg.lane_map.name,
+             "lane_map_file": fname, "lanes": len(seg.lane_map.lanes),
+             "time_offset_ns": seg.scenes[0][2] if len(seg.scenes) == 1 else 0,
+             "first_stamp_ns": frames[0][0], "last_stamp_ns": frames[-1][0],
+             "frames": len(frames), "filler_frames": fillers,
+             "scenes": [sc.scene_id for _, sc, _ in seg.scenes]}
+        if not exact:
+            recs = feed_plan[k].records
+            g.update({"first_stamp_ns": min(r[1] for r in recs), "last_stamp_ns": max(r[1] for r in recs),
+                      "first_record_ns": recs[0][0], "last_record_ns": recs[-1][0],
+                      "frames": len(recs), "filler_frames": feed_plan[k].fillers})
+        gsegs.append(g)
     gt = {
         "format": GROUND_TRUTH_FORMAT, "version": GROUND_TRUTH_VERSION,
         "created_by": "driving-intention bag", "source": _jsonable(source or {}),
-        "input_topic": topic, "input_type": TRACKED_TYPE, "lane_map_topic": LANE_MAP_TOPIC,
+        "input_topic": topic, "input_type": msgtype, "lane_map_topic": LANE_MAP_TOPIC,
         "ground_truth_topic": GROUND_TRUTH_TOPIC, "frame_id": segments[0].lane_map.frame_id,
         "merged_timeline": merged, "base_s": BASE_S, "scene_gap_s": SCENE_GAP_S, "fill_gap_s": FILL_GAP_S,
         "label_rule": "samples.label_series on the 0.5 s grid of windows.scene_series (EVALUATION.md)",
         "lane_map_files": lane_map_files, "events_total": events_total,
         "segments": gsegs, "scenes": gscenes,
     }
+    if not exact:
+        gt["feed"] = {**feed.to_dict(), "description": feed.describe()}
+        gt["samples"] = {
+            "rule": "samples.build_samples of the ORIGINAL scenes (EVALUATION.md; labels do not depend on the "
+                    "feature set), stamp_ns = original window end + the scene's offset; replay scores these",
+            "smooth_s": 0.5, "columns": list(GT_SAMPLE_COLUMNS), "rows": sample_rows}
     gt_text = json.dumps(gt, separators=(",", ":"))
 
     writer = Writer(out, version=Writer.VERSION_LATEST, storage_plugin=plugins[storage])
@@ -323,26 +614,44 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
         ts = enc.ts
         c_gt = writer.add_connection(GROUND_TRUTH_TOPIC, STRING_TYPE, typestore=ts, offered_qos_profiles=[qos(True)])
         c_map = writer.add_connection(LANE_MAP_TOPIC, STRING_TYPE, typestore=ts, offered_qos_profiles=[qos(True)])
-        c_in = writer.add_connection(topic, TRACKED_TYPE, typestore=ts, offered_qos_profiles=[qos(False, 10)])
+        c_in = writer.add_connection(topic, msgtype, typestore=ts, offered_qos_profiles=[qos(False, 10)])
         writer.write(c_gt, first_ns - 2_000_000, enc.string(gt_text))
         counts["ground_truth"] += 1
         bar = None
         if progress:
             from ..progress import bar as tqdm
-            bar = tqdm(total=sum(len(f) for f, _ in frame_plan), desc=f"writing {out.name}", unit="msg", leave=False)
-        for seg, (frames, fillers) in zip(segments, frame_plan):
-            frame_id = seg.lane_map.frame_id
-            writer.write(c_map, frames[0][0] - 1_000_000, enc.string(json.dumps(seg.lane_map.to_dict())))
-            counts["lane_maps"] += 1
-            for ns, refs in frames:
-                vs = [(tr.vehicle_id, tr.x[i], tr.y[i], tr.heading[i], tr.speed[i], tr.length, tr.width)
-                      for _, tr, i in refs]
-                writer.write(c_in, ns, enc.array(ns, frame_id, vs))
-                counts["frames"] += 1
-                counts["vehicle_observations"] += len(vs)
-                if bar is not None:
-                    bar.update()
-            counts["filler_frames"] += fillers
+            total = sum(len(f) for f, _ in frame_plan) if exact else sum(len(fs.records) for fs in feed_plan)
+            bar = tqdm(total=total, desc=f"writing {out.name}", unit="msg", leave=False)
+        if exact:
+            for seg, (frames, fillers) in zip(segments, frame_plan):
+                frame_id = seg.lane_map.frame_id
+                writer.write(c_map, frames[0][0] - 1_000_000, enc.string(json.dumps(seg.lane_map.to_dict())))
+                counts["lane_maps"] += 1
+                for ns, refs in frames:
+                    vs = [(tr.vehicle_id, tr.x[i], tr.y[i], tr.heading[i], tr.speed[i], tr.length, tr.width)
+                          for _, tr, i in refs]
+                    writer.write(c_in, ns, enc.array(ns, frame_id, vs))
+                    counts["frames"] += 1
+                    counts["vehicle_observations"] += len(vs)
+                    if bar is not None:
+                        bar.update()
+                counts["filler_frames"] += fillers
+        else:
+            for seg, fs in zip(segments, feed_plan):
+                frame_id = seg.lane_map.frame_id
+                writer.write(c_map, fs.records[0][0] - 1_000_000, enc.string(json.dumps(seg.lane_map.to_dict())))
+                counts["lane_maps"] += 1
+                for rec, ns, vs in fs.records:
+                    if odometry:
+                        vid, x, y, h, v, _, _ = vs[0]
+                        writer.write(c_in, rec, enc.odometry(ns, frame_id, vid, x, y, h, v))
+                    else:
+                        writer.write(c_in, rec, enc.array(ns, frame_id, vs))
+                    counts["frames"] += 1
+                    counts["vehicle_observations"] += len(vs)
+                    if bar is not None:
+                        bar.update()
+                counts["filler_frames"] += fs.fillers
         if bar is not None:
             bar.close()
         writer.set_custom_data("driving_intention.format", f"{GROUND_TRUTH_FORMAT} v{GROUND_TRUTH_VERSION}")
@@ -351,6 +660,8 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
         writer.set_custom_data("driving_intention.ground_truth_topic", GROUND_TRUTH_TOPIC)
         writer.set_custom_data("driving_intention.ground_truth_file", GROUND_TRUTH_FILE)
         writer.set_custom_data("driving_intention.lane_map_files", json.dumps(sorted(set(lane_map_files.values()))))
+        if not exact:
+            writer.set_custom_data("driving_intention.feed", json.dumps(feed.to_dict()))
         writer.close()
     except WriterError as exc:
         writer.abort()
@@ -365,11 +676,20 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
         if not p.exists():
             p.write_text(json.dumps(seg.lane_map.to_dict(), indent=1))
     (out / GROUND_TRUTH_FILE).write_text(json.dumps(gt, indent=1))
-    duration = sum((f[-1][0] - f[0][0]) / NS for f, _ in frame_plan)
+    if exact:
+        duration = sum((f[-1][0] - f[0][0]) / NS for f, _ in frame_plan)
+        last_s = frame_plan[-1][0][-1][0] / NS
+        first_stamp = first_ns
+    else:
+        duration = sum((g["last_stamp_ns"] - g["first_stamp_ns"]) / NS for g in gsegs)
+        last_s = gsegs[-1]["last_stamp_ns"] / NS
+        first_stamp = gsegs[0]["first_stamp_ns"]
     summary = {"path": str(out), "storage": storage, "topic": topic, "segments": len(segments),
                "scenes": len(gscenes), "merged_timeline": merged, "lane_maps": len(lane_map_files),
-               "first_stamp_s": first_ns / NS, "last_stamp_s": frame_plan[-1][0][-1][0] / NS,
+               "first_stamp_s": first_stamp / NS, "last_stamp_s": last_s,
                "data_duration_s": round(duration, 3), "events": events_total, **counts}
+    if not exact:
+        summary.update({"feed": feed.to_dict(), "input_type": msgtype, "samples": len(sample_rows)})
     (out / "README.md").write_text(_readme(summary, gt))
     return summary
 
@@ -381,6 +701,37 @@ def _readme(summary: dict, gt: dict) -> str:
                      f"{s['frames']} | `{s['lane_map_file']}` |" for s in segs[:60])
     more = f"\n\n({len(segs) - 60} more segments in {GROUND_TRUTH_FILE})" if len(segs) > 60 else ""
     src = gt.get("source") or {}
+    text = _readme_exact(summary, gt, rows, more, src)
+    feed = gt.get("feed")
+    if not feed:
+        return text
+    per = "per vehicle message" if feed["input_type"] == "odometry" else "per message"
+    text = text.replace(f"| `{summary['topic']}` | `{TRACKED_TYPE}` |", f"| `{summary['topic']}` | `{gt['input_type']}` |")
+    text = text.replace("one array per time step, header.stamp = data time (+ scene offset)",
+                        "the feed below" if feed["input_type"] != "odometry" else
+                        "one message per vehicle and sample (child_frame_id = vehicle id), the feed below")
+    return text + f"""
+## Feed
+
+This bag is NOT the data's exact timing: {feed['description']}.
+
+| setting | value |
+|---|---|
+| input type | `{feed['input_type']}` ({gt['input_type']}) |
+| rate | {f"{feed['rate_hz']:g} Hz (positions, speed, heading on the circle interpolated; a track only inside its own span)" if feed['rate_hz'] else ("10 Hz" if feed['input_type'] == 'odometry' else "the data's own times")} |
+| clock phase | {"each vehicle its own, uniform in [0, 1/rate): samples at t0_vehicle + phase + k / rate" if feed['input_type'] == 'odometry' else "one per array"} |
+| stamp jitter | uniform in [-{feed['jitter_ms']:g}, +{feed['jitter_ms']:g}] ms {per}, stamps kept strictly increasing per vehicle |
+| drop | each message with probability {feed['drop']:g} ({per}) |
+| latency jitter | record (log) time = stamp + uniform [0, {feed['latency_jitter_ms']:g}] ms; messages in record-time order |
+| seed | {feed['seed']} (numpy.random.default_rng; the same seed gives the same bag) |
+
+The scored samples are those of the ORIGINAL data: `samples` in `{GROUND_TRUTH_FILE}` ({len(gt['samples']['rows'])}
+windows; scene, vehicle, window end in bag stamps, label, h), identical for every feed of the same data.
+`driving-intention replay` scores them; `evaluate --data THIS_BAG` would score the re-timed tracks instead.
+"""
+
+
+def _readme_exact(summary: dict, gt: dict, rows: str, more: str, src: dict) -> str:
     return f"""# driving_intention bag
 
 Written by `driving-intention bag` from `{src.get('path', '?')}` ({src.get('kind', '?')}):
@@ -422,6 +773,26 @@ of 0.5 s; scenes on one shared absolute clock are merged into one timeline (merg
 
 
 # ---------------------------------------------------------------------- command
+def add_feed_arguments(p) -> None:
+    """The feed options of `driving-intention bag` (cli.py)."""
+    g = p.add_argument_group("feed (default: the data's exact timing)")
+    g.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="resample to this rate (interpolated; odometry default 10)")
+    g.add_argument("--jitter-ms", type=float, default=0.0, metavar="J", help="stamp noise uniform in [-J, +J] ms")
+    g.add_argument("--drop", type=float, default=0.0, metavar="P", help="drop each message with probability P")
+    g.add_argument("--latency-jitter-ms", type=float, default=0.0, metavar="L",
+                   help="record time = stamp + uniform [0, L] ms, messages in record order")
+    g.add_argument("--seed", type=int, default=0, help="random seed of the feed (same seed, same bag)")
+    g.add_argument("--input-type", choices=list(INPUT_TYPES), default="tracked_vehicles",
+                   help="TrackedVehicleArray per time step, or nav_msgs/Odometry per vehicle (de-synchronised)")
+
+
+def feed_of_args(args) -> Feed:
+    return Feed(rate=getattr(args, "rate", None), jitter_ms=getattr(args, "jitter_ms", 0.0),
+                drop=getattr(args, "drop", 0.0), latency_jitter_ms=getattr(args, "latency_jitter_ms", 0.0),
+                seed=getattr(args, "seed", 0), input_type=getattr(args, "input_type", "tracked_vehicles")).validate()
+
+
 def cmd_bag(args) -> int:
     import time
 
@@ -429,6 +800,7 @@ def cmd_bag(args) -> int:
     from ..datasets.rosbag import is_rosbag_folder, read_bag
 
     t0 = time.time()
+    feed = feed_of_args(args)          # bad feed options fail before any data is read
     src = Path(args.data)
     lane_map = LaneMap.load(args.lane_map) if getattr(args, "lane_map", None) else None
     if is_rosbag_folder(src):
@@ -449,8 +821,11 @@ def cmd_bag(args) -> int:
     if not scenes:
         raise DatasetError(f"{src}: nothing to write")
     s = write_bag(scenes, args.out, storage=args.storage, topic=args.topic,
-                  source={"path": str(src), "kind": kind, "lane_map_file": str(args.lane_map or "")}, progress=True)
-    print(f"wrote {s['path']} ({s['storage']}): {s['frames']} {TRACKED_TYPE} on {s['topic']} "
+                  source={"path": str(src), "kind": kind, "lane_map_file": str(args.lane_map or "")}, progress=True,
+                  feed=feed)
+    if not feed.exact:
+        print(f"feed: {feed.describe()}; {s['samples']} samples of the original data in the ground truth")
+    print(f"wrote {s['path']} ({s['storage']}): {s['frames']} {s.get('input_type', TRACKED_TYPE)} on {s['topic']} "
           f"({s['filler_frames']} empty gap fillers), {s['vehicle_observations']} vehicle observations; "
           f"{s['scenes']} scenes in {s['segments']} segment(s) "
           f"({'one merged timeline' if s['merged_timeline'] else f'one after another, {SCENE_GAP_S:.0f} s apart'}), "

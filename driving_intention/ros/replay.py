@@ -1,27 +1,47 @@
-"""Replay a bag through the live predictor node and score its answers with EVALUATION.md.
+"""Replay ANY bag through the live predictor node and score its answers with EVALUATION.md.
 
     driving-intention replay BAG --json OUT.json [--rate R | --fast] [--plots DIR] [--model M.npz]
-                             [--domain-id N]
+                             [--lane-map FILE] [--domain-id N]
 
-1. The bag is read back into scenes (datasets/rosbag.py) and the evaluation samples are built from
-   them exactly as ``evaluate`` does (same feature set, region and smoothing as the model).
+1. The bag is read back (datasets/rosbag.py). The samples scored: a bag written with feed options
+   (``bag --rate/--jitter-ms/--drop/--latency-jitter-ms/--input-type``) lists the ORIGINAL data's
+   samples in its ground truth (scene, vehicle, window end in bag stamps, label, h): those are scored,
+   so every feed of one dataset scores the same samples. A bag of the exact feed rebuilds them from its
+   scenes exactly as ``evaluate`` does (same feature set, region and smoothing as the model). A bag
+   without our ground truth (someone else's tracker, TrackedVehicleArray or Odometry, any rate) has no
+   samples: the report gives answer statistics and no accuracy. ``--lane-map`` supplies the map of a
+   bag that carries none.
 2. The INSTALLED ``predictor`` executable starts as a separate process (ros/launcher.Predictor)
    with reliable input QoS, the model, the bag's first lane map as its file, and topic names of its
-   own (a random namespace), on this run's ROS_DOMAIN_ID with loopback-only discovery (ros_env).
-   A hand-shake of empty arrays stamped 1 s before the data is repeated until the node answers one,
-   so publisher, node and answer subscription are all matched before the first frame is sent.
-3. The bag's messages are published over DDS in recording order as the raw CDR bytes of the bag
-   (no re-serialisation): the TrackedVehicleArray frames on the node's input topic, the lane maps
-   on a latched (transient local) publisher on the node's lane_map_topic. Before a new lane map
-   the replayer waits until every frame so far is answered, publishes the map and waits for the
-   node's "lane map replaced" log line, so no frame is scored on the wrong map. ``--fast`` (the
-   default) keeps at most `WINDOW` frames unanswered; ``--rate R`` publishes at R x real time by
-   the stamps (re-anchored after a map change if the replay fell behind).
-4. Every VehicleIntentionArray is recorded. Each sample takes the node's probabilities for its
-   vehicle at the stamp of its last window step (original time + the scene's bag offset); the
-   report is `evaluation.report` (the schema of ``evaluate``) plus ``replay``: messages published,
-   answers received, answered vehicles, missing answers / vehicle answers / sample predictions
-   (all must be 0; they are reported, never dropped silently), wall time and replay speed.
+   own (a random namespace), on this run's ROS_DOMAIN_ID with loopback-only discovery (ros_env);
+   for an Odometry bag with ``input_type: odometry`` and ``odometry_topic`` = the replay's topic.
+   A hand-shake is repeated until the node answers one: empty arrays stamped 1 s before the data
+   (TrackedVehicleArray), or one made-up vehicle (`PROBE_ID`, never scored) from 10 s before the data,
+   0.1 s apart (Odometry), so publisher, node and answer subscription are matched before the data.
+3. The bag's input messages are published over DDS in RECORD (log) time order, as the raw CDR bytes of
+   the bag (no re-serialisation) -- with latency jitter that is not stamp order, as over a network --
+   and the lane maps on a latched publisher on the node's lane_map_topic. Before a new lane map the
+   replayer waits until what was sent is answered, publishes the map and waits for the node's "lane
+   map replaced" log line, so no input is scored on the wrong map. Pacing:
+   ``--rate R``: at R x real time by record time (re-anchored after a map change if behind).
+   ``--fast`` (the default), TrackedVehicleArray: at most `WINDOW` frames unanswered (the node answers
+   every array). ``--fast``, Odometry: the node answers on its own cycle, not per message, so the
+   replayer publishes slices of `SLICE_S` of record time and after each waits until an answer stamped at
+   least (newest input stamp - `INPUT_LATENCY_S` - `SLICE_S`) arrives, or at most `SLICE_WAIT_S`
+   (timeouts are counted in ``odometry_wait_timeouts``); at most `ODOM_DRAIN_S` before a lane map and at
+   the end. Bounded in time whatever the node's answer schedule.
+4. Every VehicleIntentionArray is recorded. Each sample takes the node's latest answer for its vehicle
+   with stamp at or before (window end + half a feed period) and not older than `MAX_ANSWER_AGE_S`
+   (`match_answers`; window end = original time + the scene's bag offset; feed period = the ground
+   truth's feed setting, else the median spacing of the vehicle's stamps in the bag). At the exact
+   feed that is the answer at the window end's own stamp, as before. The report is
+   `evaluation.report` (the schema of ``evaluate``) over the samples with an OK answer, plus
+   ``replay``: messages published, answers received, answered vehicles, missing answers / vehicle
+   answers (TrackedVehicleArray), ``samples_answered`` / ``samples_without_answer`` /
+   ``samples_scored`` (never dropped silently), the share of vehicle answers with status OK after each
+   vehicle's `WARMUP_S` warm-up (``ok_share_after_warmup``), wall time and replay speed. The command
+   exits 1 when an exact-feed bag leaves anything unanswered (re-timed bags: when the node answered
+   nothing or the replay gave up).
 """
 from __future__ import annotations
 
@@ -37,15 +57,22 @@ from pathlib import Path
 import numpy as np
 
 from .. import ros_env
-from ..datasets.rosbag import (LANE_MAP_TOPIC, NS, STRING_TYPE, TRACKED_TYPE, BagError, header_stamp_ns,
-                               parse_lane_map, read_bag, stamp_ns)
+from ..datasets.rosbag import (LANE_MAP_TOPIC, NS, ODOMETRY_TYPE, STRING_TYPE, TRACKED_TYPE, BagError,
+                               ground_truth_samples, header_stamp_ns, parse_lane_map, read_bag, stamp_ns)
 
 WINDOW = 4                 # --fast: frames in flight at most
 ANSWER_TIMEOUT_S = 30.0    # no answer for this long while frames are outstanding: a stall (reported)
 MAX_STALLS = 3             # give up after this many stalls
 MAP_TIMEOUT_S = 20.0
 MATCH_TIMEOUT_S = 30.0
-STAMP_TOLERANCE_NS = 10_000_000   # a sample step this close to an answer's stamp takes that answer
+MAX_ANSWER_AGE_S = 1.0     # a sample takes an answer at most this much older than its window end
+WARMUP_S = 4.0             # a vehicle's first 4 s of stamps (of each appearance) are its warm-up
+STALE_S = 2.0              # a vehicle unseen this long (stamps) starts a new appearance (the node's stale_s)
+INPUT_LATENCY_S = 0.1      # the node's input_latency_s (its default): odometry cycles lag the newest input
+SLICE_S = 0.1              # --fast with Odometry: publish this much record time, then wait for the node
+SLICE_WAIT_S = 0.5         # ... at most this long for an answer that covers the slice
+ODOM_DRAIN_S = 2.0         # Odometry: before a lane map and at the end, wait at most this long
+PROBE_ID = "__replay_handshake__"
 STATUS_NAMES = {0: "ok", 1: "insufficient_history", 2: "off_map", 3: "invalid_input"}
 
 
@@ -64,9 +91,16 @@ class ReplayResult:
 
     @property
     def ok(self) -> bool:
+        """Exact-feed TrackedVehicleArray bags: every frame, vehicle and sample answered (as always). Re-timed,
+        Odometry and foreign bags: the node answered and the replay did not give up (their samples without an
+        answer are a measurement, reported in the facts, not a failure)."""
         f = self.facts
-        return f["missing_answers"] == 0 and f["missing_sample_predictions"] == 0 and \
-            f["missing_vehicle_answers"] == 0
+        if f.get("gave_up"):
+            return False
+        if f.get("feed") is None and f.get("input_type") == TRACKED_TYPE and f.get("samples_source") != "none":
+            return f["missing_answers"] == 0 and f["missing_sample_predictions"] == 0 and \
+                f["missing_vehicle_answers"] == 0
+        return f["answers_received"] > 0 and not f.get("missing_answers")
 
 
 def _first_map(reader, map_conns):
@@ -75,9 +109,20 @@ def _first_map(reader, map_conns):
     return None
 
 
+def _empty_samples():
+    from ..samples import SampleSet
+    e = np.zeros(0)
+    o = np.zeros(0, dtype=object)
+    return SampleSet(np.zeros((0, 0, 0)), np.zeros(0, dtype=np.int64), e, o, o, o, e, o, np.zeros(0, bool),
+                     np.zeros(0, bool), "none", ())
+
+
 def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = None, domain_id: int | None = None,
-               window: int = WINDOW, progress: bool = False, log_path: str | Path | None = None) -> ReplayResult:
-    """Replay ``bag`` through a predictor process and score it (module docstring)."""
+               window: int = WINDOW, progress: bool = False, log_path: str | Path | None = None,
+               lane_map=None) -> ReplayResult:
+    """Replay ``bag`` through a predictor process and score it (module docstring).
+
+    ``lane_map`` (a LaneMap) replaces the bag's lane maps (foreign bags without any)."""
     from rosbags.highlevel import AnyReader
 
     from ..evaluation import report
@@ -90,18 +135,31 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
     if rate is not None and not (math.isfinite(rate) and rate > 0):
         raise ReplayError(f"--rate must be a positive number, got {rate}")
     t_setup = time.time()
-    contents = read_bag(bag, progress=progress)
-    if contents.input_type != TRACKED_TYPE:
-        raise BagError(f"{bag}: holds {contents.input_type} on {contents.input_topic}; convert it first with "
-                       f"`driving-intention bag --data {bag} --out NEW_BAG --lane-map FILE` and replay NEW_BAG")
+    contents = read_bag(bag, lane_map=lane_map, progress=progress)
+    odometry = contents.input_type == ODOMETRY_TYPE
     model = load_model(model_path)
     settings = model.meta.get("settings", {})
     region = RegionParams(**(settings.get("region") or {}))
-    samples = build_samples(contents.scenes, model.feature_set, region, settings.get("smooth_s", 0.5))
-    offsets = contents.scene_offsets_ns()
-    sample_ns = np.array([offsets[sc] + stamp_ns(t) for sc, t in zip(samples.scene, samples.t_end)], dtype=np.int64)
-
     gt = contents.ground_truth or {}
+    listed = ground_truth_samples(contents.ground_truth)
+    notes = []
+    if listed is not None:                     # a re-timed bag: the ORIGINAL data's samples
+        samples, sample_ns = listed
+        source = "ground truth (original data)"
+        if samples.meta.get("smooth_s") not in (None, settings.get("smooth_s", 0.5)):
+            notes.append(f"the bag's samples were labelled with smooth_s {samples.meta['smooth_s']}, the model "
+                         f"uses {settings.get('smooth_s', 0.5)}")
+    elif contents.ground_truth is not None:    # an exact bag: rebuilt from its scenes, as evaluate does
+        samples = build_samples(contents.scenes, model.feature_set, region, settings.get("smooth_s", 0.5))
+        offsets = contents.scene_offsets_ns()
+        sample_ns = np.array([offsets[sc] + stamp_ns(t) for sc, t in zip(samples.scene, samples.t_end)],
+                             dtype=np.int64)
+        source = "rebuilt from the bag's scenes"
+    else:                                       # someone else's tracker: answer statistics only
+        samples, sample_ns = _empty_samples(), np.zeros(0, dtype=np.int64)
+        source = "none"
+    feed = gt.get("feed")
+
     map_topic = gt.get("lane_map_topic", LANE_MAP_TOPIC)
     frame_id = gt.get("frame_id") or contents.segments[0].lane_map.frame_id
     domain = ros_env.apply(domain_id)          # loopback only, this run's domain, before rclpy.init
@@ -114,22 +172,32 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
               "output_topic": f"{ns}/vehicle_intentions", "markers_topic": f"{ns}/markers",
               "diagnostics_topic": f"{ns}/diagnostics", "lane_map_topic": f"{ns}/lane_map"}
     depth = 100 if rate is None else 1000
+    if odometry:
+        depth = 1000
     tmp = tempfile.TemporaryDirectory(prefix="replay-")
     reader = AnyReader([bag])
     reader.open()
     try:
-        in_conns = [c for c in reader.connections if c.topic == contents.input_topic and c.msgtype == TRACKED_TYPE]
-        map_conns = [c for c in reader.connections if c.topic == map_topic and c.msgtype == STRING_TYPE]
-        if not map_conns:
-            raise BagError(f"{bag}: no lane map messages on {map_topic}; convert the bag with "
-                           "`driving-intention bag --data BAG --out NEW_BAG --lane-map FILE`")
-        first_text = _first_map(reader, map_conns)
+        in_type = contents.input_type
+        in_topics = set(contents.input_topic.split(","))
+        in_conns = [c for c in reader.connections if c.topic in in_topics and c.msgtype == in_type]
+        map_conns = [] if lane_map is not None else \
+            [c for c in reader.connections if c.topic == map_topic and c.msgtype == STRING_TYPE]
+        if lane_map is not None:
+            first_text = json.dumps(lane_map.to_dict())
+        else:
+            if not map_conns:
+                raise BagError(f"{bag}: no lane map messages on {map_topic}; give one with --lane-map FILE or "
+                               "convert the bag with `driving-intention bag --data BAG --out NEW_BAG --lane-map FILE`")
+            first_text = _first_map(reader, map_conns)
         first_map = parse_lane_map(first_text, f"{bag}: first lane map")
         map_file = Path(tmp.name) / "lane_map.json"
         map_file.write_text(first_text)
         params = {**topics, "input_qos": "reliable", "input_qos_depth": depth,
                   "model_file": str(Path(model_path).resolve()), "lane_map_file": str(map_file), "frame_id": frame_id,
                   "publish_markers": False}
+        if odometry:
+            params["input_type"] = "odometry"
         with Predictor(params, domain_id=domain, log_path=log_path) as node_proc:
             try:
                 facts = _run(reader, in_conns, map_conns, node_proc, topics, first_map.digest(), rate, window,
@@ -138,7 +206,8 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
                 code = node_proc.stop()
                 log_text = node_proc.log()
         facts["node"] = {"executable": str(predictor_executable()), "domain_id": domain, "topics": topics,
-                         "input_qos": f"reliable, depth {depth}"}
+                         "input_qos": f"reliable, depth {depth}", "input_type": params.get("input_type",
+                                                                                          "tracked_vehicles")}
         facts["node"]["exit_code"] = code
         facts["node"]["warnings"] = [ln.strip() for ln in log_text.splitlines() if "WARN" in ln or "ERROR" in ln][:20]
     finally:
@@ -147,45 +216,35 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
 
     # ------------------------------------------------------------------ scoring
     answers = facts.pop("_answers")
-    by_key, by_vehicle, status_counts, n_int = _decode(answers)
+    by_key, by_vehicle, status_of, status_counts, n_int = _decode(answers)
+    period_s = _periods(contents, feed)
     n = len(samples)
-    prob = np.full((n, 3), np.nan)
-    answered = np.zeros(n, dtype=bool)
-    missing = []
-    for i in range(n):
-        vid = samples.vehicle[i]
-        key = (vid, int(sample_ns[i]))
-        a = by_key.get(key)
-        if a is None and vid in by_vehicle:          # an answer at a stamp within tolerance (foreign bags)
-            st = by_vehicle[vid]
-            j = int(np.searchsorted(st, key[1]))
-            best = min((abs(int(st[q]) - key[1]), q) for q in (j - 1, j) if 0 <= q < len(st)) if len(st) else None
-            if best is not None and best[0] <= STAMP_TOLERANCE_NS:
-                a = by_key[(vid, int(st[best[1]]))]
-        if a is None:
-            missing.append({"scene": samples.scene[i], "vehicle": vid, "stamp_s": key[1] / NS, "why": "no answer"})
-            continue
-        if a[0] != 0:
-            missing.append({"scene": samples.scene[i], "vehicle": vid, "stamp_s": key[1] / NS,
-                            "why": f"status {STATUS_NAMES.get(a[0], a[0])}: {a[2]}"})
-            continue
-        prob[i] = a[1]
-        answered[i] = True
+    prob, answered, had_answer, missing = match_answers(samples.vehicle, sample_ns, by_key, by_vehicle, period_s,
+                                                        samples.scene)
+    warm = _ok_after_warmup(contents, by_vehicle, status_of)
     seg_dur = sum((s.last_ns - s.first_ns) / NS for s in contents.segments if s.first_ns is not None)
     span = (max(s.last_ns for s in contents.segments) - min(s.first_ns for s in contents.segments)) / NS
     wall = facts["wall_time_s"]
+    published_v = facts["vehicles_published"]
     facts.update({
         "bag": str(bag), "storage": contents.storage, "input_topic": contents.input_topic,
+        "input_type": contents.input_type, "feed": feed,
         "answered_vehicles": n_int, "answered_vehicles_ok": status_counts.get("ok", 0),
-        "missing_vehicle_answers": facts["vehicles_published"] - n_int,
-        "answer_status": status_counts,
-        "samples": n, "samples_scored": int(answered.sum()), "missing_sample_predictions": len(missing),
-        "missing_examples": missing[:20],
+        # Odometry: the node answers every tracked vehicle per cycle, not per message
+        "missing_vehicle_answers": None if odometry else published_v - n_int,
+        "answer_status": status_counts, **warm,
+        "samples_source": source, "samples": n, "samples_answered": int(had_answer.sum()),
+        "samples_without_answer": int(n - had_answer.sum()), "samples_scored": int(answered.sum()),
+        "missing_sample_predictions": len(missing), "missing_examples": missing[:20],
+        "answer_rule": f"a sample takes the vehicle's latest answer with stamp in [window end - {MAX_ANSWER_AGE_S:g} s, "
+                       "window end + half the feed period]; scored when that answer is OK",
+        "feed_period_s": period_s[None],
         "data_duration_s": round(seg_dur, 3), "bag_span_s": round(span, 3),
         "replay_speed_x": round(seg_dur / wall, 3) if wall > 0 else None,
         "bag_span_speed_x": round(span / wall, 3) if wall > 0 else None,
         "setup_s": round(facts.pop("_t_start") - t_setup, 3),
-        "sample_key": "(vehicle id, original t_end + scene bag offset) = an answer's (id, header.stamp)",
+        "sample_key": "(vehicle id, original t_end + scene bag offset) vs an answer's (id, header.stamp)",
+        "notes": notes,
     })
     sel = answered
     extra = {"model": model.model_id(), "feature_set": model.feature_set,
@@ -199,16 +258,100 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
     return ReplayResult(rep, samples, prob, answered, facts, by_key)
 
 
+def match_answers(vehicles, sample_ns, by_key: dict, by_vehicle: dict, period_s: dict, scenes=None):
+    """Each sample takes the node's latest answer for its vehicle with stamp in [window end - MAX_ANSWER_AGE_S,
+    window end + half the feed period] (``period_s``: vehicle id -> s, None -> the default). Returns
+    prob (n, 3; NaN unless the answer is OK), scored (OK answer), had_answer (any answer) and the misses."""
+    n = len(vehicles)
+    prob = np.full((n, 3), np.nan)
+    scored = np.zeros(n, dtype=bool)
+    had = np.zeros(n, dtype=bool)
+    missing = []
+    max_age = stamp_ns(MAX_ANSWER_AGE_S)
+    for i in range(n):
+        vid = vehicles[i]
+        t = int(sample_ns[i])
+        st = by_vehicle.get(vid)
+        a = None
+        if st is not None and st.size:
+            half = stamp_ns(0.5 * period_s.get(vid, period_s[None]))
+            j = int(np.searchsorted(st, t + half, side="right")) - 1
+            if j >= 0 and st[j] >= t - max_age:
+                a = by_key[(vid, int(st[j]))]
+        where = {"scene": None if scenes is None else scenes[i], "vehicle": vid, "stamp_s": t / NS}
+        if a is None:
+            missing.append({**where, "why": "no answer"})
+            continue
+        had[i] = True
+        if a[0] != 0:
+            missing.append({**where, "why": f"status {STATUS_NAMES.get(a[0], a[0])}: {a[2]}"})
+            continue
+        prob[i] = a[1]
+        scored[i] = True
+    return prob, scored, had, missing
+
+
+def _periods(contents, feed: dict | None) -> dict:
+    """Feed period [s] per vehicle (None key: the bag's): the ground truth's feed setting, else the median
+    spacing of each vehicle's stamps in the bag."""
+    if feed and feed.get("period_s"):
+        return {None: float(feed["period_s"])}
+    out: dict = {}
+    allm = []
+    for seg in contents.segments:
+        for vid, rows in seg.obs.items():
+            ns = np.unique([r[0] for r in rows])
+            if ns.size > 1:
+                m = float(np.median(np.diff(ns))) / NS
+                out[vid] = m
+                allm.append(m)
+    out[None] = float(np.median(allm)) if allm else 0.1
+    return out
+
+
+def _ok_after_warmup(contents, by_vehicle: dict, status_of: dict) -> dict:
+    """Share of vehicle answers with status OK after each vehicle's warm-up (its first WARMUP_S of stamps in
+    the bag, per appearance: a gap of more than STALE_S starts a new one)."""
+    starts: dict = {}
+    for seg in contents.segments:
+        for vid, rows in seg.obs.items():
+            ns = np.unique([r[0] for r in rows])
+            if ns.size:
+                brk = np.flatnonzero(np.diff(ns) > stamp_ns(STALE_S)) + 1
+                starts.setdefault(vid, []).extend(ns[np.r_[0, brk]].tolist())
+    after = ok = 0
+    per_vehicle = []
+    for vid, st in by_vehicle.items():
+        s0 = np.array(sorted(starts.get(vid, [])), dtype=np.int64)
+        if not s0.size:
+            continue
+        k = np.searchsorted(s0, st, side="right") - 1
+        valid = k >= 0
+        start = s0[np.clip(k, 0, None)]
+        m = valid & (st >= start + stamp_ns(WARMUP_S))
+        okv = status_of[vid] == 0
+        after += int(m.sum())
+        ok += int((m & okv).sum())
+        if m.any():
+            per_vehicle.append(float((m & okv).sum() / m.sum()))
+    return {"warmup_s": WARMUP_S, "vehicle_answers_after_warmup": after, "vehicle_answers_ok_after_warmup": ok,
+            "ok_share_after_warmup": round(ok / after, 6) if after else None,
+            "ok_share_after_warmup_per_vehicle_median": round(float(np.median(per_vehicle)), 6) if per_vehicle
+            else None}
+
+
 def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, depth, domain, progress,
          contents) -> dict:
     import rclpy
     from builtin_interfaces.msg import Time
     from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
+    from nav_msgs.msg import Odometry
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Header, String
 
+    odometry = contents.input_type == ODOMETRY_TYPE
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = None
@@ -225,19 +368,27 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
         answered: dict = {}
         probes: set = set()
         probe_answers: list = []
+        newest = [-1]                 # newest answer stamp [ns]
+        first_ns = min(s.first_ns for s in contents.segments if s.first_ns is not None)
+        probe_limit = first_ns - NS * 3 // 2      # Odometry: answers before this are hand-shake answers
 
         def on_answer(raw: bytes) -> None:
             st = header_stamp_ns(raw)
-            if st in probes:
+            if st in probes or (odometry and st < probe_limit):
                 probe_answers.append(st)
                 return
             answers.append(raw)
             answered[st] = answered.get(st, 0) + 1
+            if st > newest[0]:
+                newest[0] = st
 
         node.create_subscription(VehicleIntentionArray, topics["output_topic"], on_answer,
                                  QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                                             depth=1000), raw=True)
-        pub = node.create_publisher(TrackedVehicleArray, topics["input_topic"], reliable)
+        if odometry:
+            pub = node.create_publisher(Odometry, topics["odometry_topic"], reliable)
+        else:
+            pub = node.create_publisher(TrackedVehicleArray, topics["input_topic"], reliable)
         map_pub = node.create_publisher(String, topics["lane_map_topic"], latched)
         node_proc.wait_ready(timeout=60.0)
         deadline = time.time() + MATCH_TIMEOUT_S
@@ -247,19 +398,30 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
             if time.time() > deadline:
                 raise ReplayError(f"the predictor did not match the replayer's topics in {MATCH_TIMEOUT_S} s: "
                                   f"{node_proc.log()[-1500:]}")
-        # hand-shake: empty arrays stamped before the data until one is answered, so the whole path (our
-        # publisher -> node -> node's publisher -> our subscription) is matched before the first frame
-        first_ns = min(s.first_ns for s in contents.segments if s.first_ns is not None)
-        probe_ns = first_ns - NS if first_ns > 2 * NS else first_ns // 2
+        # hand-shake: messages stamped before the data until one is answered, so the whole path (our
+        # publisher -> node -> node's publisher -> our subscription) is matched before the first frame.
+        # TrackedVehicleArray: empty arrays from 1 s before the data, 1 ms apart. Odometry: one made-up
+        # vehicle (PROBE_ID, never scored) from 10 s before the data, 0.1 s apart (the node answers a cycle
+        # only once a later stamp arrives or on its own output cycle)
+        frame0 = contents.segments[0].lane_map.frame_id
+        if odometry:
+            probe_ns, probe_step = first_ns - 10 * NS, NS // 10
+        else:
+            probe_ns, probe_step = (first_ns - NS if first_ns > 2 * NS else first_ns // 2), 1_000_000
         deadline = time.time() + MATCH_TIMEOUT_S
         while not probe_answers:
-            if time.time() > deadline:
+            if time.time() > deadline or (odometry and probe_ns >= probe_limit - NS // 2):
                 raise ReplayError(f"the predictor answered none of {len(probes)} hand-shake messages in "
                                   f"{MATCH_TIMEOUT_S} s: {node_proc.log()[-1500:]}")
             probes.add(probe_ns)
-            pub.publish(TrackedVehicleArray(header=Header(stamp=Time(sec=probe_ns // NS, nanosec=probe_ns % NS),
-                                                          frame_id=contents.segments[0].lane_map.frame_id)))
-            probe_ns += 1_000_000
+            hdr = Header(stamp=Time(sec=probe_ns // NS, nanosec=probe_ns % NS), frame_id=frame0)
+            if odometry:
+                m = Odometry(header=hdr, child_frame_id=PROBE_ID)
+                m.pose.pose.orientation.w = 1.0
+                pub.publish(m)
+            else:
+                pub.publish(TrackedVehicleArray(header=hdr))
+            probe_ns += probe_step
             t_probe = time.time() + 0.25
             while not probe_answers and time.time() < t_probe:
                 ex.spin_once(timeout_sec=0.01)
@@ -275,9 +437,16 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
 
         lost = 0                     # frames written off after a stall (they count as missing answers)
         stalls = 0
+        slice_waits = slice_timeouts = 0
+        newest_sent = [-1]           # newest input stamp published [ns]
 
         def outstanding() -> int:
             return published - len(answers) - lost
+
+        def check_alive(what: str) -> None:
+            if node_proc.proc.poll() is not None:
+                raise ReplayError(f"the predictor exited with {node_proc.proc.returncode} while {what}: "
+                                  f"{node_proc.log()[-1500:]}")
 
         def wait_until(cond, timeout: float, what: str) -> bool:
             last_n = len(answers)
@@ -286,12 +455,23 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
                 ex.spin_once(timeout_sec=0.005)
                 if len(answers) != last_n:
                     last_n, t_last = len(answers), time.time()
-                if node_proc.proc.poll() is not None:
-                    raise ReplayError(f"the predictor exited with {node_proc.proc.returncode} while {what}: "
-                                      f"{node_proc.log()[-1500:]}")
+                check_alive(what)
                 if time.time() - t_last > timeout:
                     print(f"warning: no answer for {timeout:.0f} s while {what}; {outstanding()} frame(s) "
                           "unanswered", file=sys.stderr)
+                    return False
+            return True
+
+        def covered() -> bool:
+            """Odometry: an answer whose cycle covers what was sent (newest input - input latency - a period)."""
+            return newest[0] >= newest_sent[0] - stamp_ns(INPUT_LATENCY_S + SLICE_S)
+
+        def wait_covered(timeout: float, what: str) -> bool:
+            end = time.time() + timeout
+            while not covered():
+                ex.spin_once(timeout_sec=0.002)
+                check_alive(what)
+                if time.time() > end:
                     return False
             return True
 
@@ -301,10 +481,13 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
             from ..progress import bar as tqdm
             bar = tqdm(total=total, desc="replay", unit="msg", leave=False, mininterval=0.5)
         t_start = time.time()
-        anchor = None                 # (wall, stamp_ns) of --rate pacing
+        anchor = None                 # (wall, record ns) of --rate pacing
         late_ok = False
         map_log_key = "lane map replaced by"
         gave_up = False
+        slice_end = None              # Odometry --fast: end of the current slice of record time [ns]
+        in_slice = 0
+        slice_ns = stamp_ns(SLICE_S)
 
         def stalled() -> bool:
             """After a wait timed out: write the outstanding frames off; give up after MAX_STALLS."""
@@ -314,7 +497,7 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
             return stalls >= MAX_STALLS
 
         is_map = {id(c) for c in map_conns}
-        for conn, _, raw in reader.messages(connections=list(map_conns) + list(in_conns)):
+        for conn, log_ns, raw in reader.messages(connections=list(map_conns) + list(in_conns)):
             raw = bytes(raw)
             if id(conn) in is_map:
                 text_key = hash(raw)
@@ -322,7 +505,11 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
                     text = reader.deserialize(raw, STRING_TYPE).data
                     digests[text_key] = parse_lane_map(text, f"lane map on {conn.topic}").digest()
                 dg = digests[text_key]
-                if not wait_until(lambda: outstanding() <= 0, ANSWER_TIMEOUT_S, "draining before a lane map") \
+                if odometry:
+                    if published and not wait_covered(ODOM_DRAIN_S, "draining before a lane map"):
+                        slice_timeouts += 1
+                    in_slice = 0
+                elif not wait_until(lambda: outstanding() <= 0, ANSWER_TIMEOUT_S, "draining before a lane map") \
                         and stalled():
                     gave_up = True
                     break
@@ -339,7 +526,17 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
                 late_ok = True
                 continue
             st = header_stamp_ns(raw)
-            if rate is None:
+            if rate is None and odometry:
+                # slices of SLICE_S record time; after each, wait (at most SLICE_WAIT_S) for an answer that
+                # covers it: robust to any answer schedule of the node (per message, per cycle, on a clock)
+                if slice_end is None or log_ns >= slice_end:
+                    if in_slice:
+                        slice_waits += 1
+                        if not wait_covered(SLICE_WAIT_S, "waiting for answers"):
+                            slice_timeouts += 1
+                    slice_end = (log_ns // slice_ns + 1) * slice_ns
+                    in_slice = 0
+            elif rate is None:
                 if outstanding() >= window and not wait_until(lambda: outstanding() < window, ANSWER_TIMEOUT_S,
                                                                 "waiting for answers") and stalled():
                     gave_up = True
@@ -347,16 +544,16 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
             else:
                 now = time.time()
                 if anchor is None:
-                    anchor = (now, st)
-                due = anchor[0] + (st - anchor[1]) / NS / rate
+                    anchor = (now, log_ns)
+                due = anchor[0] + (log_ns - anchor[1]) / NS / rate
                 if late_ok and due < now:       # behind after a lane-map change: continue from here
-                    anchor = (now, st)
+                    anchor = (now, log_ns)
                     due = now
                 late_ok = False
                 while now < due:
                     ex.spin_once(timeout_sec=min(due - now, 0.01))
                     now = time.time()
-                if outstanding() >= depth - 10:
+                if not odometry and outstanding() >= depth - 10:
                     throttled += 1
                     if not wait_until(lambda: outstanding() < depth // 2, ANSWER_TIMEOUT_S,
                                       "the node fell behind") and stalled():
@@ -364,29 +561,46 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
                         break
             pub.publish(raw)
             published += 1
+            in_slice += 1
+            newest_sent[0] = max(newest_sent[0], st)
             sent[st] = sent.get(st, 0) + 1
-            vehicles_published += contents.frame_sizes.get(st, 0) if sent[st] == 1 else 0
+            if odometry:
+                vehicles_published += 1
+            else:
+                vehicles_published += contents.frame_sizes.get(st, 0) if sent[st] == 1 else 0
             if bar is not None:
                 bar.update()
             ex.spin_once(timeout_sec=0)
-        if not gave_up:
+        if odometry:
+            if published and not wait_covered(ODOM_DRAIN_S, "waiting for the last answers"):
+                slice_timeouts += 1
+        elif not gave_up:
             wait_until(lambda: outstanding() <= 0, ANSWER_TIMEOUT_S, "waiting for the last answers")
         t_end = time.time()
         # a little more time for late duplicates, so they are counted, not missed
-        linger = time.time() + 0.2
+        linger = time.time() + (0.5 if odometry else 0.2)
         while time.time() < linger:
             ex.spin_once(timeout_sec=0.02)
         if bar is not None:
             bar.close()
-        missing_frames = sum(max(0, k - answered.get(s, 0)) for s, k in sent.items())
-        extra_answers = sum(max(0, k - sent.get(s, 0)) for s, k in answered.items())
+        if odometry:        # answers come per node cycle, not per message
+            missing_frames = extra_answers = None
+        else:
+            missing_frames = sum(max(0, k - answered.get(s, 0)) for s, k in sent.items())
+            extra_answers = sum(max(0, k - sent.get(s, 0)) for s, k in answered.items())
         return {
-            "mode": "fast" if rate is None else "rate", "rate": rate, "window": window if rate is None else None,
+            "mode": "fast" if rate is None else "rate", "rate": rate,
+            "window": window if rate is None and not odometry else None,
+            "pacing": ("odometry: slices of %g s record time, then wait <= %g s for an answer stamped >= newest "
+                       "input - %g s" % (SLICE_S, SLICE_WAIT_S, INPUT_LATENCY_S + SLICE_S)) if rate is None and odometry
+            else ("at most %d frames unanswered" % window if rate is None else "record time x 1/rate"),
             "messages_published": {"frames": published, "lane_maps": published_maps, "total": published + published_maps},
             "frames_in_bag": total, "answers_received": len(answers), "missing_answers": missing_frames,
             "unexpected_answers": extra_answers, "vehicles_published": vehicles_published,
             "lane_map_changes_applied": maps_applied, "throttled": throttled, "gave_up": gave_up,
             "handshake_messages": len(probes), "stalls": stalls,
+            "odometry_slice_waits": slice_waits if odometry else None,
+            "odometry_wait_timeouts": slice_timeouts if odometry else None,
             "wall_time_s": round(t_end - t_start, 3), "_t_start": t_start, "_answers": answers,
         }
     finally:
@@ -407,7 +621,8 @@ def _wait_log(ex, node_proc, key: str, count: int, timeout: float) -> bool:
 
 
 def _decode(answers: list):
-    """(vehicle, stamp_ns) -> (status, prob, reason); per-vehicle sorted stamps; status counts; entries."""
+    """(vehicle, stamp_ns) -> (status, prob, reason); per-vehicle sorted stamps and their statuses; status
+    counts; entries."""
     from driving_intention_msgs.msg import VehicleIntentionArray
     from rclpy.serialization import deserialize_message
 
@@ -419,6 +634,8 @@ def _decode(answers: list):
         msg = deserialize_message(raw, VehicleIntentionArray)
         st = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
         for v in msg.intentions:
+            if v.id == PROBE_ID:
+                continue
             n += 1
             name = STATUS_NAMES.get(v.status, str(v.status))
             counts[name] = counts.get(name, 0) + 1
@@ -429,19 +646,23 @@ def _decode(answers: list):
                                            float(v.probability_keep)), v.status_reason)
             per_vehicle.setdefault(v.id, []).append(st)
     by_vehicle = {vid: np.array(sorted(s), dtype=np.int64) for vid, s in per_vehicle.items()}
-    return by_key, by_vehicle, counts, n
+    status_of = {vid: np.array([by_key[(vid, int(t))][0] for t in st], dtype=np.int64)
+                 for vid, st in by_vehicle.items()}
+    return by_key, by_vehicle, status_of, counts, n
 
 
 def cmd_replay(args) -> int:
     from ..evaluation import format_table, plot_report, write_json
+    from ..lanes import LaneMap
     from ..paths import default_model_path
 
     model = args.model or default_model_path()
     domain = args.domain_id if args.domain_id is not None else ros_env.pick_domain_id()
     if args.rate is not None and args.fast:
         raise ReplayError("give either --rate or --fast")
+    lane_map = LaneMap.load(args.lane_map) if getattr(args, "lane_map", None) else None
     try:
-        res = replay_bag(args.bag, model, rate=args.rate, domain_id=domain, progress=True)
+        res = replay_bag(args.bag, model, rate=args.rate, domain_id=domain, progress=True, lane_map=lane_map)
     except (ReplayError, RuntimeError) as exc:       # the node did not start / match / answer
         print(f"driving-intention replay: error: {exc}", file=sys.stderr)
         return 2
@@ -451,16 +672,28 @@ def cmd_replay(args) -> int:
     mp = f["messages_published"]
     speed = f"{f['replay_speed_x']:.1f} x real time" if f["replay_speed_x"] else "-"
     mode = f["mode"] if f["rate"] is None else f"{f['rate']:g} x real time"
+    kind = "Odometry messages" if f["input_type"] == ODOMETRY_TYPE else "frames"
+    missing_a = "" if f["missing_answers"] is None else f" ({f['missing_answers']} missing)"
+    missing_v = "" if f["missing_vehicle_answers"] is None else f", {f['missing_vehicle_answers']} missing"
     print(f"replayed {args.bag} through the predictor ({mode}; domain "
-          f"{f['node']['domain_id']}): published {mp['frames']} frames + {mp['lane_maps']} lane maps, "
-          f"{f['answers_received']} answers ({f['missing_answers']} missing), {f['answered_vehicles']} vehicle "
-          f"answers ({f['answered_vehicles_ok']} ok, {f['missing_vehicle_answers']} missing); "
+          f"{f['node']['domain_id']}): published {mp['frames']} {kind} + {mp['lane_maps']} lane maps, "
+          f"{f['answers_received']} answers{missing_a}, {f['answered_vehicles']} vehicle "
+          f"answers ({f['answered_vehicles_ok']} ok{missing_v}); "
           f"{f['lane_map_changes_applied']} lane-map changes applied")
+    if f.get("feed"):
+        print(f"feed: {f['feed'].get('description', f['feed'])}")
+    share = f["ok_share_after_warmup"]
+    print(f"vehicle answers OK after the {f['warmup_s']:g} s warm-up: "
+          f"{'-' if share is None else f'{share:.3f}'} ({f['vehicle_answers_ok_after_warmup']} of "
+          f"{f['vehicle_answers_after_warmup']})")
     print(f"wall {f['wall_time_s']:.1f} s for {f['data_duration_s']:.1f} s of data = {speed} "
           f"(bag stamps incl. gaps between scenes: {f['bag_span_s']:.1f} s = {f['bag_span_speed_x']:.1f} x; "
           f"set-up {f['setup_s']:.1f} s)")
-    print(f"samples: {f['samples']}, scored {f['samples_scored']}, without a prediction "
-          f"{f['missing_sample_predictions']}")
+    if f["samples_source"] == "none":
+        print("samples: none (a bag without driving_intention ground truth: answer statistics only, no accuracy)")
+    else:
+        print(f"samples ({f['samples_source']}): {f['samples']}, answered {f['samples_answered']}, without an "
+              f"answer {f['samples_without_answer']}, scored (status OK) {f['samples_scored']}")
     if rep.get("horizons_s"):
         print(format_table(rep))
     print(f"wrote {args.json}")
