@@ -16,14 +16,17 @@ Per sub-time:
 * between two observations at most ``max_gap_s`` apart, the state is interpolated (x, y, the
   heading's unit vector and the speed, each linearly);
 * after the newest observation by at most ``max_extrapolation_s``, it is extrapolated from the
-  newest observation (constant speed along its heading; heading and speed held);
+  newest observation (constant speed along its heading; heading and speed held); the query time
+  itself (not the earlier sub-times) may also lie up to ``max_extrapolation_s`` before the first
+  observation, extrapolated back from it (a window's oldest step, when a track's first message was
+  lost or its clock phase starts it just after a grid time);
 * otherwise (before the first observation, in a longer gap, further ahead) it is *not available*
   and left out of the mean.
 
 The state at ``s`` is *covered* when the sub-time ``s`` itself is available; a covered state is the
 mean over its available sub-times (at the start of a track there are fewer, as in the old rule).
 A state is *exact* when an observation lies at ``s``, *extrapolated* when ``s`` lies after the
-newest observation. Heading comes from the mean unit vector; speeds that are NaN (unknown) are
+newest observation or before the first. Heading comes from the mean unit vector; speeds that are NaN (unknown) are
 left out of the speed mean.
 """
 from __future__ import annotations
@@ -80,14 +83,22 @@ def states_at(t: np.ndarray, vals: np.ndarray, q: np.ndarray, smooth_s: float, m
     exact = has_l & (s - tl <= TIME_EPS)
     interp = has_l & has_r & ~exact & (tr - tl <= max_gap_s + TIME_EPS)
     extrap = has_l & ~has_r & ~exact & (s - tl <= max_extrapolation_s + TIME_EPS)
-    avail = exact | interp | extrap
+    # the query time itself (not the smoothing's earlier sub-times) may also lie before the first
+    # observation by up to max_extrapolation_s: a window's oldest step when the first message of a
+    # track was lost or its clock phase starts it just after a grid time
+    back = ~has_l & has_r & (np.arange(n)[None, :] == 0) & (tr - s <= max_extrapolation_s + TIME_EPS) & \
+        (tr - s > TIME_EPS)
+    avail = exact | interp | extrap | back
     vl = vals[rowi, li]                                                   # (P, n, 5)
     vr = vals[rowi, ri]
+    # before the first observation: the value of the first observation (moved back below)
+    vl = np.where((~has_l & has_r)[:, :, None], vr, vl)
     with np.errstate(invalid="ignore", divide="ignore"):
         w = np.where(interp, (s - tl) / np.where(interp, tr - tl, 1.0), 0.0)[:, :, None]
     v = np.where(interp[:, :, None], (1.0 - w) * vl + w * vr, vl)
-    if extrap.any():
-        dt = np.where(extrap, s - tl, 0.0)
+    if extrap.any() or back.any():
+        extrap = extrap | back
+        dt = np.where(back, s - tr, np.where(extrap, s - tl, 0.0))
         sp = np.where(np.isfinite(vl[:, :, SPEED]), vl[:, :, SPEED], 0.0)
         c, sn = vl[:, :, COS], vl[:, :, SIN]
         norm = np.hypot(c, sn)
@@ -113,7 +124,7 @@ def states_at(t: np.ndarray, vals: np.ndarray, q: np.ndarray, smooth_s: float, m
     nan = np.nan
     return States(np.where(covered, mx, nan), np.where(covered, my, nan),
                   np.where(covered, np.arctan2(ms, mc), nan), np.where(covered, msp, nan),
-                  covered, covered & near, covered & extrap[:, 0])
+                  covered, covered & near & ~extrap[:, 0], covered & extrap[:, 0])
 
 
 def track_windows(t: np.ndarray, vals: np.ndarray, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

@@ -311,24 +311,26 @@ def _periods(contents, feed: dict | None) -> dict:
 
 def _ok_after_warmup(contents, by_vehicle: dict, status_of: dict) -> dict:
     """Share of vehicle answers with status OK after each vehicle's warm-up (its first WARMUP_S of stamps in
-    the bag, per appearance: a gap of more than STALE_S starts a new one)."""
-    starts: dict = {}
+    the bag, per appearance: a gap of more than STALE_S starts a new one) and up to its last stamp."""
+    spans: dict = {}
     for seg in contents.segments:
         for vid, rows in seg.obs.items():
             ns = np.unique([r[0] for r in rows])
             if ns.size:
                 brk = np.flatnonzero(np.diff(ns) > stamp_ns(STALE_S)) + 1
-                starts.setdefault(vid, []).extend(ns[np.r_[0, brk]].tolist())
+                spans.setdefault(vid, []).extend(zip(ns[np.r_[0, brk]].tolist(), ns[np.r_[brk - 1, ns.size - 1]].tolist()))
     after = ok = 0
     per_vehicle = []
     for vid, st in by_vehicle.items():
-        s0 = np.array(sorted(starts.get(vid, [])), dtype=np.int64)
-        if not s0.size:
+        sp = np.array(sorted(spans.get(vid, [])), dtype=np.int64).reshape(-1, 2)
+        if not sp.size:
             continue
-        k = np.searchsorted(s0, st, side="right") - 1
+        k = np.searchsorted(sp[:, 0], st, side="right") - 1
         valid = k >= 0
-        start = s0[np.clip(k, 0, None)]
-        m = valid & (st >= start + stamp_ns(WARMUP_S))
+        start, end = sp[np.clip(k, 0, None), 0], sp[np.clip(k, 0, None), 1]
+        # answers while the vehicle is fed: after its warm-up, up to its last stamp of that appearance
+        # (per-vehicle input answers a vehicle until stale_s after its last message, honestly not OK)
+        m = valid & (st >= start + stamp_ns(WARMUP_S)) & (st <= end)
         okv = status_of[vid] == 0
         after += int(m.sum())
         ok += int((m & okv).sum())
