@@ -283,6 +283,11 @@ def test_replay_of_a_re_timed_bag_scores_the_original_samples(scenes, tmp_path):
     assert f["samples_scored"] <= f["samples_answered"] and f["missing_sample_predictions"] == \
         len(original) - f["samples_scored"]
     assert f["feed_period_s"] == pytest.approx(1 / 15)
+    # within the targets of a real feed: (nearly) every sample answered OK, the same calls as the exact feed
+    assert f["samples_scored"] >= 0.95 * len(original) and f["ok_share_after_warmup"] >= 0.95, f
+    both = res.answered & np.all(np.isfinite(prob), axis=1)
+    agree = np.mean(np.argmax(res.prob[both], 1) == np.argmax(prob[both], 1))
+    assert agree >= 0.95 and np.nanmax(np.abs(res.prob[both] - prob[both])) < 0.5, agree
 
 
 @pytest.mark.ros
@@ -301,6 +306,7 @@ def test_replay_of_an_odometry_feed_bag_and_of_a_foreign_one(scenes, tmp_path):
     assert f["answers_received"] > 0 and f["samples"] > 0 and f["missing_answers"] is None
     assert f["samples_answered"] + f["samples_without_answer"] == f["samples"]
     assert f["wall_time_s"] < 60 and f["odometry_slice_waits"] > 0
+    assert f["ok_share_after_warmup"] >= 0.95 and f["samples_scored"] >= 0.95 * f["samples"], f
     # someone else's tracker, no ground truth: answer statistics, no accuracy (CLI, lane map given)
     foreign = tmp_path / "foreign"
     write_odometry_bag(foreign)
