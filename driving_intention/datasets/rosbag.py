@@ -396,12 +396,7 @@ def _group_odometry(seg: BagSegment, obs: list, problem=None) -> tuple[int, int,
     seen: set = set()
     frames_of = seg.lane_map.frame_id if seg.lane_map is not None else None
     for ns, vid, x, y, yaw, sp, frame in obs:
-        if frames_of is not None and frame and frame != frames_of:
-            text = (f"Odometry of {vid!r} at {ns} ns is in frame {frame!r}, the lane map's frame is "
-                    f"{frames_of!r} (poses must be in the map frame)")
-            if problem is None:
-                raise BagError(text)
-            problem(text)
+        if not _in_map_frame(frames_of, ns, vid, frame, problem):
             continue
         if start is None or ns - start > tol:
             start = ns
@@ -419,6 +414,18 @@ def _group_odometry(seg: BagSegment, obs: list, problem=None) -> tuple[int, int,
     return frames, n, dup
 
 
+def _in_map_frame(frames_of, ns: int, vid: str, frame: str, problem=None) -> bool:
+    """An Odometry pose in the lane map's frame (or in none given); else reported (or raised)."""
+    if frames_of is None or not frame or frame == frames_of:
+        return True
+    text = (f"Odometry of {vid!r} at {ns} ns is in frame {frame!r}, the lane map's frame is "
+            f"{frames_of!r} (poses must be in the map frame)")
+    if problem is None:
+        raise BagError(text)
+    problem(text)
+    return False
+
+
 def _ungrouped_odometry(seg: BagSegment, obs: list, problem=None) -> tuple[int, int, int]:
     """Odometry messages of a bag with ground truth: every message an observation at its own stamp."""
     if not obs:
@@ -427,12 +434,7 @@ def _ungrouped_odometry(seg: BagSegment, obs: list, problem=None) -> tuple[int, 
     frames_of = seg.lane_map.frame_id if seg.lane_map is not None else None
     n = 0
     for ns, vid, x, y, yaw, sp, frame in obs:
-        if frames_of is not None and frame and frame != frames_of:
-            text = (f"Odometry of {vid!r} at {ns} ns is in frame {frame!r}, the lane map's frame is "
-                    f"{frames_of!r} (poses must be in the map frame)")
-            if problem is None:
-                raise BagError(text)
-            problem(text)
+        if not _in_map_frame(frames_of, ns, vid, frame, problem):
             continue
         seg.obs.setdefault(vid, []).append((ns, x, y, yaw, sp, DEFAULT_LENGTH_M, DEFAULT_WIDTH_M))
         n += 1

@@ -16,30 +16,14 @@ from ..features import RegionParams, Snapshot, compute_rows
 from ..lanes import LaneMap
 from ..models.model import IntentionModel
 from ..models.scorer import Scorer
+from ..online.config import ConfigError
+from ..online.validation import Batch, vehicle_reasons
 from ..resample import TIME_EPS
 
 # status codes (same values as driving_intention_msgs/VehicleIntention)
 STATUS_OK, STATUS_INSUFFICIENT_HISTORY, STATUS_OFF_MAP, STATUS_INVALID_INPUT = 0, 1, 2, 3
 LEFT, RIGHT, KEEP, UNKNOWN = 0, 1, 2, 255
 
-
-class ConfigError(ValueError):
-    pass
-
-
-def limit_blas_threads(n: int = 1):
-    """Run the numpy BLAS on ``n`` threads (the node and its benchmark call this at start); returns
-    the limiter (``.restore_original_limits()`` undoes it) or None.
-
-    The per-cycle matrices are small (a few hundred rows): a second BLAS thread buys nothing and,
-    when the cores are shared with the tracker or a publisher, its spin-waiting made the soak's
-    cycle p99 2.3x slower (25-28 ms against 11-12 ms, `driving-intention soak --messages 6000`
-    with and without OPENBLAS_NUM_THREADS=1 at commit 515663e, before this function existed)."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:                      # scikit-learn brings threadpoolctl; without it, leave as is
-        return None
-    return threadpool_limits(limits=n, user_api="blas")
 
 @dataclass
 class OnlineConfig:
@@ -101,32 +85,6 @@ class OnlineConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-@dataclass
-class Batch:
-    """One input message: N vehicles observed at the same stamp."""
-
-    ids: list
-    x: np.ndarray
-    y: np.ndarray
-    heading: np.ndarray
-    speed: np.ndarray        # NaN = unknown (derived from successive positions)
-    length: np.ndarray
-    width: np.ndarray
-    # per vehicle: a problem the conversion from the message found ("" = none), e.g. a twist
-    # whose speed is NaN (which must not pass as "speed unknown") or an orientation quaternion
-    # that is not normalised; None = no such problems
-    reasons: list | None = None
-
-    @staticmethod
-    def of(ids, x, y, heading, speed, length, width, reasons=None) -> "Batch":
-        f = lambda a: np.asarray(a, dtype=np.float64).reshape(-1)  # noqa: E731
-        return Batch(list(ids), f(x), f(y), f(heading), f(speed), f(length), f(width),
-                     None if reasons is None else list(reasons))
-
-    def __len__(self) -> int:
-        return len(self.ids)
 
 
 @dataclass
@@ -412,38 +370,7 @@ class OnlinePredictor:
             reasons[i] = self.over_limit_reason
 
     def _validate(self, b: Batch) -> tuple[np.ndarray, list]:
-        cfg = self.cfg
-        n = len(b)
-        reasons = [""] * n
-        with np.errstate(invalid="ignore"):
-            bad_pos = ~(np.isfinite(b.x) & np.isfinite(b.y)) | (np.abs(b.x) > cfg.max_abs_coordinate_m) | \
-                (np.abs(b.y) > cfg.max_abs_coordinate_m)
-            bad_head = ~np.isfinite(b.heading)
-            sp_known = ~np.isnan(b.speed)
-            bad_speed = sp_known & (~np.isfinite(b.speed) | (b.speed < -1.0) | (b.speed > cfg.max_speed_mps))
-            bad_size = ~(np.isfinite(b.length) & np.isfinite(b.width)) | (b.length <= 0) | (b.width <= 0) | \
-                (b.length > cfg.max_dimension_m) | (b.width > cfg.max_dimension_m)
-        seen = set()
-        pre = b.reasons
-        for i, vid in enumerate(b.ids):
-            if not isinstance(vid, str):
-                reasons[i] = "vehicle id is not a string"
-            elif vid == "":
-                reasons[i] = "empty vehicle id"
-            elif vid in seen:
-                reasons[i] = "vehicle id repeated in one message"
-            elif pre is not None and pre[i]:
-                reasons[i] = str(pre[i])
-            elif bad_pos[i]:
-                reasons[i] = "non-finite or out-of-range position"
-            elif bad_head[i]:
-                reasons[i] = "non-finite heading"
-            elif bad_speed[i]:
-                reasons[i] = "non-finite, negative or implausible speed"
-            elif bad_size[i]:
-                reasons[i] = "length/width not positive, finite and plausible"
-            if isinstance(vid, str) and vid:
-                seen.add(vid)
+        reasons = vehicle_reasons(b, self.cfg)
         valid = np.array([r == "" for r in reasons], dtype=bool)
         # observations not newer than the vehicle's last one (duplicates within a stamp)
         if valid.any():

@@ -105,6 +105,15 @@ class Answer:
     heading: np.ndarray | None = None
 
 
+def _fill(ans: Answer, idx: np.ndarray, part: Answer) -> None:
+    """Put the answers of a part (aligned with ``idx``) into ``ans``."""
+    for name in ("status", "intention", "prob", "loglik", "steps_observed", "steps_interpolated", "x", "y", "heading"):
+        getattr(ans, name)[idx] = getattr(part, name)
+    for j, i in enumerate(idx):
+        ans.reason[i] = part.reason[j]
+        ans.lane_id[i] = part.lane_id[j]
+
+
 class OnlinePredictor:
     def __init__(self, model: IntentionModel, lane_map: LaneMap, config: OnlineConfig | None = None):
         self.lane_map = lane_map
@@ -148,14 +157,10 @@ class OnlinePredictor:
     # ------------------------------------------------------------------ public
     def update(self, stamp: float, batch: Batch) -> Answer:
         """One message of all vehicles at ``stamp`` (TrackedVehicleArray): observe and answer them."""
-        batch.check_shapes()
-        self.counters["messages"] += 1
-        self._notices = Counter()
-        ok, reason = self._gate(stamp)
-        if not ok:
-            self.rejections[reason] += 1
+        took, reason = self._take_in(stamp, batch)
+        if took is None:
             return self._reject_message(stamp, batch, reason)
-        valid, reasons = self._accept(stamp, batch)
+        valid, reasons = took
         n = len(batch)
         ans = self._blank(stamp, batch.ids, reasons)
         acc = np.flatnonzero(valid)
@@ -166,12 +171,7 @@ class OnlinePredictor:
                 part = self._answer(stamp, slots)
             finally:
                 self._recency = None
-            for name in ("status", "intention", "prob", "loglik", "steps_observed", "steps_interpolated",
-                         "x", "y", "heading"):
-                getattr(ans, name)[acc] = getattr(part, name)
-            for j, i in enumerate(acc):
-                ans.reason[i] = part.reason[j]
-                ans.lane_id[i] = part.lane_id[j]
+            _fill(ans, acc, part)
             ans.window_end = part.window_end
         else:
             ans.window_end = self._grid_time(stamp)
@@ -184,16 +184,12 @@ class OnlinePredictor:
     def observe(self, stamp: float, batch: Batch) -> Answer:
         """Observations of per-vehicle input (Odometry), answered later by `cycle`. The result says what
         was refused (status STATUS_INVALID_INPUT and a reason per refused vehicle, 0 = accepted)."""
-        batch.check_shapes()
-        self.counters["messages"] += 1
-        self._notices = Counter()
-        ok, reason = self._gate(stamp)
-        if not ok:
-            self.rejections[reason] += 1
+        took, reason = self._take_in(stamp, batch)
+        if took is None:
             for vid in batch.ids:
                 self._pending[vid] = reason
             return self._reject_message(stamp, batch, reason)
-        valid, reasons = self._accept(stamp, batch)
+        valid, reasons = took
         for i, vid in enumerate(batch.ids):
             if valid[i]:
                 self._pending.pop(vid, None)
@@ -221,12 +217,7 @@ class OnlinePredictor:
         out_ids = ids_ok + list(pend)
         ans = self._blank(t, out_ids, [""] * len(ids_ok) + [pend[v] for v in pend])
         if part is not None:
-            m = len(ids_ok)
-            for name in ("status", "intention", "prob", "loglik", "steps_observed", "steps_interpolated",
-                         "x", "y", "heading"):
-                getattr(ans, name)[:m] = getattr(part, name)
-            ans.reason[:m] = part.reason
-            ans.lane_id[:m] = part.lane_id
+            _fill(ans, np.arange(len(ids_ok)), part)
         ans.window_end = self._grid_time(t)
         ans.notices = self._notices
         return ans
@@ -256,6 +247,18 @@ class OnlinePredictor:
         self.counters["lane_map_changes"] += 1
 
     # ------------------------------------------------------------------ input
+    def _take_in(self, stamp, batch: Batch):
+        """A message's stamp through the gate, then its vehicles: ((accepted mask, reasons), "") or
+        (None, the reason the whole message is refused)."""
+        batch.check_shapes()
+        self.counters["messages"] += 1
+        self._notices = Counter()
+        ok, reason = self._gate(stamp)
+        if not ok:
+            self.rejections[reason] += 1
+            return None, reason
+        return self._accept(stamp, batch), ""
+
     def _gate(self, stamp) -> tuple[bool, str]:
         ok, reason, reset = self.gate.check(stamp)
         if reset:

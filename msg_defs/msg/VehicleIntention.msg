@@ -9,7 +9,7 @@ uint8 UNKNOWN = 255
 # Status codes (field `status`). Only STATUS_OK carries probabilities; all others have
 # intention = UNKNOWN, probabilities = NaN and a human-readable `status_reason`.
 uint8 STATUS_OK = 0
-uint8 STATUS_INSUFFICIENT_HISTORY = 1   # fewer observed window steps than the node's min_observed_steps
+uint8 STATUS_INSUFFICIENT_HISTORY = 1   # fewer covered window steps than the node's min_covered_steps
 uint8 STATUS_OFF_MAP = 2                # the vehicle is not on any lane of the lane map
 uint8 STATUS_INVALID_INPUT = 3          # its latest observation was rejected (see status_reason)
 
@@ -29,9 +29,11 @@ float64 log_likelihood_left
 float64 log_likelihood_right
 float64 log_likelihood_keep
 
-# The window: window_steps steps of step_s seconds ending at window_end.
-# Of them, steps_observed had an observation at (or within tolerance of) the step time,
-# steps_interpolated were interpolated between observations; the rest were not covered.
+# The window: window_steps steps of step_s seconds ending at window_end (the grid time nearest to
+# the answer's stamp). Each step's state is resampled from the vehicle's own observations. Of the
+# steps, steps_observed had an observation at the step time (within 1 ms), steps_interpolated were
+# interpolated between observations (or extrapolated, by at most max_extrapolation_s); the rest
+# were not covered.
 builtin_interfaces/Time window_end
 uint8 window_steps
 uint8 steps_observed
