@@ -22,6 +22,7 @@ def test_bench_quick_node_cycle_and_e2e(tmp_path):
     for row in d["node_cycle"]:
         assert 0 < row["p50_ms"] <= row["p99_ms"] <= row["max_ms"] and row["predictions"] > 0
         assert 0 < row["portable_p50_ms"] <= row["portable_p99_ms"]
+        assert 0 < row["previous_p50_ms"] <= row["previous_p99_ms"] and row["p99_vs_previous"] > 0
     e = d["e2e"]
     assert e["n"] == 20 and e["sent"] == e["answered"] == 200 and e["lost"] == 0
     assert 0 < e["p50_ms"] <= e["p99_ms"]

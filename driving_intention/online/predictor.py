@@ -100,7 +100,8 @@ class Answer:
     message_cause: str = ""          # a fixed key for message_reason (counting, logging once per cause)
     notices: Counter = field(default_factory=Counter)   # events that are not rejections (restarts, late data)
     window_end: float = math.nan     # the grid time the windows end at
-    x: np.ndarray | None = None      # state at the window end (NaN where not covered)
+    x: np.ndarray | None = None      # position answered: the observation (update) or the state at the
+    #                                  window end (cycle); NaN where there is none
     y: np.ndarray | None = None
     heading: np.ndarray | None = None
 
@@ -160,18 +161,18 @@ class OnlinePredictor:
         took, reason = self._take_in(stamp, batch)
         if took is None:
             return self._reject_message(stamp, batch, reason)
-        valid, reasons = took
+        valid, reasons, acc_slots = took
         n = len(batch)
         ans = self._blank(stamp, batch.ids, reasons)
         acc = np.flatnonzero(valid)
         if acc.size:
-            slots = self.history.known([batch.ids[i] for i in acc])
             self._recency = TIME_EPS
             try:
-                part = self._answer(stamp, slots)
+                part = self._answer(stamp, acc_slots)
             finally:
                 self._recency = None
             _fill(ans, acc, part)
+            ans.x[acc], ans.y[acc], ans.heading[acc] = batch.x[acc], batch.y[acc], batch.heading[acc]
             ans.window_end = part.window_end
         else:
             ans.window_end = self._grid_time(stamp)
@@ -189,7 +190,7 @@ class OnlinePredictor:
             for vid in batch.ids:
                 self._pending[vid] = reason
             return self._reject_message(stamp, batch, reason)
-        valid, reasons = took
+        valid, reasons, _ = took
         for i, vid in enumerate(batch.ids):
             if valid[i]:
                 self._pending.pop(vid, None)
@@ -213,7 +214,7 @@ class OnlinePredictor:
         self._pending = {}
         keep = np.fromiter((vid not in pend for vid in ids), dtype=bool, count=len(ids))
         ids_ok = [vid for vid, k in zip(ids, keep) if k]
-        part = self._answer(t, slots[keep]) if keep.any() else None
+        part = self._answer(t, slots[keep], positions=True) if keep.any() else None
         out_ids = ids_ok + list(pend)
         ans = self._blank(t, out_ids, [""] * len(ids_ok) + [pend[v] for v in pend])
         if part is not None:
@@ -248,7 +249,7 @@ class OnlinePredictor:
 
     # ------------------------------------------------------------------ input
     def _take_in(self, stamp, batch: Batch):
-        """A message's stamp through the gate, then its vehicles: ((accepted mask, reasons), "") or
+        """A message's stamp through the gate, then its vehicles: ((accepted mask, reasons, slots), "") or
         (None, the reason the whole message is refused)."""
         batch.check_shapes()
         self.counters["messages"] += 1
@@ -266,8 +267,9 @@ class OnlinePredictor:
             self.counters["time_resets"] += 1
         return ok, reason
 
-    def _accept(self, stamp: float, b: Batch) -> tuple[np.ndarray, list]:
-        """Validate, order per vehicle, limit, and take in the observations; (accepted mask, reasons)."""
+    def _accept(self, stamp: float, b: Batch) -> tuple[np.ndarray, list, np.ndarray]:
+        """Validate, order per vehicle, limit, and take in the observations; (accepted mask, reasons, slots
+        of the accepted vehicles in message order)."""
         cfg = self.cfg
         H = self.history
         reasons = vehicle_reasons(b, cfg)
@@ -291,7 +293,7 @@ class OnlinePredictor:
         idx = np.flatnonzero(valid)
         if idx.size == 0:
             self._count(reasons)
-            return valid, reasons
+            return valid, reasons, np.zeros(0, dtype=np.int64)
         slots = H.slots_for([b.ids[i] for i in idx])
         H.length[slots] = b.length[idx]
         H.width[slots] = b.width[idx]
@@ -304,7 +306,7 @@ class OnlinePredictor:
                 reasons[idx[j]] = LATE_JUMP
                 valid[idx[j]] = False
         self._count(reasons)
-        return valid, reasons
+        return valid, reasons, slots[valid[idx]]
 
     def _count(self, reasons: list) -> None:
         for r in reasons:
@@ -449,8 +451,9 @@ class OnlinePredictor:
         m = grp.size
         return rows.values[:m], rows.lane[:m]
 
-    def _answer(self, t: float, slots: np.ndarray) -> Answer:
-        """Predict the vehicles ``slots`` at time ``t`` (all tracked, observations taken in)."""
+    def _answer(self, t: float, slots: np.ndarray, positions: bool = False) -> Answer:
+        """Predict the vehicles ``slots`` at time ``t`` (all tracked, observations taken in); with
+        ``positions`` also their states at the window end (the answer's x, y, heading)."""
         cfg = self.cfg
         H = self.history
         N = slots.size
@@ -517,12 +520,12 @@ class OnlinePredictor:
         self.counters["predictions"] += int(good.sum())
         self.counters["not_ready"] += int((status == STATUS_INSUFFICIENT_HISTORY).sum())
         self.counters["off_map"] += int((status == STATUS_OFF_MAP).sum())
-        end_state = H.states(slots, np.full(N, kk[0, -1] * cfg.grid_s), cfg.smooth_s, cfg.max_gap_s,
-                             cfg.max_extrapolation_s) if N else None
+        nan = np.full(N, np.nan)
+        end = H.states(slots, np.full(N, kk[0, -1] * cfg.grid_s), cfg.smooth_s, cfg.max_gap_s,
+                       cfg.max_extrapolation_s) if N and positions else None
         return Answer(t, [None] * N, status, reason, np.where(good, best, UNKNOWN), prob, ll,
                       n_exact, n_cov - n_exact, lane_ids, window_end=float(kk[0, -1] * cfg.grid_s) if N else math.nan,
-                      x=end_state.x if N else np.zeros(0), y=end_state.y if N else np.zeros(0),
-                      heading=end_state.heading if N else np.zeros(0))
+                      x=end.x if end else nan, y=end.y if end else nan, heading=end.heading if end else nan)
 
     def _intention(self, slots, prob, good) -> np.ndarray:
         H = self.history

@@ -120,8 +120,8 @@ def answer_to_msg(ans: Answer, header: Header, model_id: str) -> VehicleIntentio
     field's Python type here, which is all those checks verify).
     """
     out = VehicleIntentionArray(header=header, model_id=model_id)
-    end = Time(sec=header.stamp.sec, nanosec=header.stamp.nanosec) if not math.isfinite(ans.window_end) \
-        else sec_to_stamp(ans.window_end)
+    we = getattr(ans, "window_end", math.nan)          # the bench's legacy cycle answers without one
+    end = Time(sec=header.stamp.sec, nanosec=header.stamp.nanosec) if not math.isfinite(we) else sec_to_stamp(we)
     prob = ans.prob.astype(np.float32).astype(np.float64).tolist()
     ll = ans.loglik.tolist()
     status = ans.status.tolist()
