@@ -395,7 +395,8 @@ def test_sigkill_and_restart_mid_stream(ros):
     print(f"restart: first answer of the restarted node at +{s0 - kill_stamp:.1f} s of stamps after the kill, "
           f"OK again {recovery:.1f} s of stamps ({recovery / 0.5 + 1:.0f} window steps) after its first answer")
     assert recovery <= 4.0 + 1e-6             # the 9th window step
-    assert all(v.status == 1 for s, a in after if s < s0 + 4.0 - 1e-6 for v in a.intentions)
+    # (the oldest step may lie up to max_extrapolation_s = 0.2 s before the first observation)
+    assert all(v.status == 1 for s, a in after if s < s0 + 3.8 - 1e-6 for v in a.intentions)
     c.close()
 
 

@@ -54,7 +54,7 @@ def test_answers_status_and_staleness(ros):
                 if v.status == 0:
                     ok += 1
                     assert probs(v).sum() == pytest.approx(1.0, abs=1e-6)
-                    assert v.intention == int(np.argmax(probs(v))) and v.steps_observed == 9
+                    assert v.intention == int(np.argmax(probs(v))) and v.steps_observed + v.steps_interpolated == 9
                     assert v.lane_id in {"2", "3", "4"}
                 else:
                     assert np.all(np.isnan(probs(v))) and v.intention == 255 and v.status_reason
