@@ -275,7 +275,7 @@ def test_replay_of_a_re_timed_bag_scores_the_original_samples(scenes, tmp_path):
     assert f["ok_share_after_warmup"] == 1.0 and f["vehicle_answers_after_warmup"] > 0
 
     b15 = tmp_path / "b15"
-    write_bag(scenes, b15, feed=Feed(rate=15.0, drop=0.1, latency_jitter_ms=30, seed=2))
+    write_bag(scenes, b15, feed=Feed(rate=15.0, jitter_ms=15, drop=0.1, latency_jitter_ms=30, seed=2))
     res = replay_bag(b15, model_path, domain_id=dom)
     f = res.facts
     assert_same_labels(res.samples, original)
