@@ -35,21 +35,34 @@ class CliError(Exception):
 
 # ---------------------------------------------------------------------- shared helpers
 def load_samples(data_dirs, feature_set: str, region=None, smooth_s: float = 0.5, strict: bool = False,
-                 progress: bool = True):
+                 progress: bool = True, after_change: bool = False):
+    """(samples, desc) of dataset folders; with ``after_change`` (samples, desc, after-change windows),
+    the latter a separate samples.AfterChangeSet that is never part of ``samples``."""
     from .datasets import load_folder
     from .features import RegionParams
-    from .samples import SampleSet, build_samples
+    from .samples import AfterChangeSet, SampleSet, build_samples, build_samples_and_after_change
 
-    sets, desc = [], []
+    sets, desc, acs = [], [], []
     for d in data_dirs:
         res = load_folder(d, strict=strict, progress=progress)
-        s = build_samples(res.scenes, feature_set, region or RegionParams(), smooth_s, progress=progress)
+        if after_change:
+            s, ac = build_samples_and_after_change(res.scenes, feature_set, region or RegionParams(), smooth_s,
+                                                   progress=progress)
+            acs.append(ac)
+        else:
+            s = build_samples(res.scenes, feature_set, region or RegionParams(), smooth_s, progress=progress)
         sets.append(s)
         desc.append({"path": str(d), "kind": res.kind, "scenes": len(res.scenes), "skipped": len(res.errors),
                      "samples": len(s)})
         if res.kind == "ngsim_csv" and not feature_set.startswith("target."):
             print(f"note: {d} holds one vehicle per scene; its surrounding features are all empty regions",
                   file=sys.stderr)
+    if after_change:
+        ac = AfterChangeSet.concat(acs)
+        print(f"after-change windows: {len(ac)} (k = 1..4: "
+              + "/".join(str(int((ac.after_k == k).sum())) for k in (1, 2, 3, 4)) + "; never trained on or scored "
+              "in the headline metrics)")
+        return SampleSet.concat(sets), desc, ac
     return SampleSet.concat(sets), desc
 
 
@@ -95,20 +108,26 @@ def cmd_train(a) -> int:
 
 
 def cmd_evaluate(a) -> int:
-    from .evaluation import evaluate_model, format_table, plot_report, write_json
+    from .evaluation import (evaluate_model, format_after_change, format_table, plot_after_change, plot_report,
+                             write_json)
     from .models import load_model
 
     model = load_model(a.model)
     region = _region_of(model)
-    samples, desc = load_samples(a.data, model.feature_set, region, model.meta.get("settings", {}).get("smooth_s", 0.5))
+    samples, desc, ac = load_samples(a.data, model.feature_set, region,
+                                     model.meta.get("settings", {}).get("smooth_s", 0.5), after_change=True)
     _print_counts(samples)
-    rep = evaluate_model(model, samples, desc)
+    probs = {}
+    rep = evaluate_model(model, samples, desc, after_change=ac, prob_out=probs)
     write_json(rep, a.json)
     print(format_table(rep))
+    print(format_after_change(rep["after_change"]))
     print(f"wrote {a.json}")
     if a.plots:
-        for f in plot_report(rep, a.plots, title=f"{model.meta.get('name', model.kind)} on {', '.join(map(str, a.data))}"):
+        title = f"{model.meta.get('name', model.kind)} on {', '.join(map(str, a.data))}"
+        for f in plot_report(rep, a.plots, title=title):
             print(f"wrote {f}")
+        print(f"wrote {plot_after_change(samples, probs['prob'], ac, probs['after_change_prob'], a.plots, title)}")
     return 0
 
 
@@ -118,20 +137,27 @@ def _region_of(model):
 
 
 def cmd_cv(a) -> int:
-    from .evaluation import cross_validate, format_table, plot_report, write_json
+    from .evaluation import (cross_validate, format_after_change, format_table, plot_after_change, plot_report,
+                             write_json)
     from .models.train import train
 
     s = _settings(a.config, a.set)
-    samples, desc = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s)
+    samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True)
     _print_counts(samples)
-    rep = cross_validate(samples, lambda tr: train(tr, s), folds=a.folds, progress=True, label=s.label())
+    oof = {}
+    rep = cross_validate(samples, lambda tr: train(tr, s), folds=a.folds, progress=True, label=s.label(),
+                         after_change=ac, oof_out=oof)
     rep.update({"settings": s.to_dict(), "data": desc, "label": s.label()})
     write_json(rep, a.json)
     print(format_table(rep))
+    print(format_after_change(rep["after_change"]))
     print(f"wrote {a.json}  ({rep['seconds']} s)")
     if a.plots:
-        for f in plot_report(rep, a.plots, title=f"{s.label()}, {a.folds}-fold CV"):
+        title = f"{s.label()}, {a.folds}-fold CV"
+        for f in plot_report(rep, a.plots, title=title):
             print(f"wrote {f}")
+        f = plot_after_change(samples, oof["prob"], ac, oof["after_change_prob"], a.plots, title + " (out of fold)")
+        print(f"wrote {f}")
     return 0
 
 

@@ -7,6 +7,15 @@ right, keep}, ``confusion`` (3 x 3, rows = truth, columns = prediction, order le
 over the top-class probability). A cross-validation report has the same keys, each as
 {"mean": [...], "std": [...]} over folds, plus ``pooled`` (the metrics of all out-of-fold
 predictions together) and ``folds``.
+
+``after_change`` (evaluate and cv, when after-change windows are given; EVALUATION.md "Windows just
+after a lane change"): per k = 1..4 (``after_s`` 0.5 ... 2.0 s after t_c) and ``pooled``, the share
+of after-change windows predicted (argmax) as a change ``opposite`` to the preceding one, the share
+predicted in the ``same`` direction and their count ``n``, per direction of the preceding change
+(``by_change``) too; beside them ``keep_change_share``, the share of the headline set's ordinary keep
+samples predicted as a change. In a CV report the shares are {"mean", "std"} over folds (each fold's
+model on its own held-out after-change windows, fold_of(group)), the counts summed, and
+``after_change["pooled"]`` holds the figures of all out-of-fold predictions together.
 """
 from __future__ import annotations
 
@@ -16,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .samples import HORIZONS_S, KEEP, LABELS, SampleSet, fold_of
+from .samples import AFTER_STEPS, HORIZONS_S, KEEP, LABELS, LEFT, RIGHT, STEP_S, SampleSet, fold_of
 
 METRIC_KEYS = ("accuracy", "macro_f1", "balanced_accuracy", "brier", "ece")
 
@@ -114,24 +123,110 @@ def predict(model, samples: SampleSet) -> np.ndarray:
     return res.prob
 
 
-def evaluate_model(model, samples: SampleSet, data_desc=None) -> dict:
+def evaluate_model(model, samples: SampleSet, data_desc=None, after_change=None, prob_out: dict | None = None) -> dict:
+    """Report of a model on ``samples``; with ``after_change`` (an AfterChangeSet) also key
+    ``after_change``. ``prob_out`` (a dict) receives "prob" (and "after_change_prob")."""
     t0 = time.time()
     prob = predict(model, samples)
     seconds = time.time() - t0
-    return report(samples, prob, extra={
+    rep = report(samples, prob, extra={
         "model": model.model_id(), "feature_set": model.feature_set, "data": data_desc or [],
         "n_samples": len(samples), "scoring_seconds": round(seconds, 3)})
+    if prob_out is not None:
+        prob_out["prob"] = prob
+    if after_change is not None:
+        pa = predict(model, after_change) if len(after_change) else np.zeros((0, 3))
+        rep["after_change"] = after_change_report(after_change, pa, samples.y, prob)
+        if prob_out is not None:
+            prob_out["after_change_prob"] = pa
+    return rep
+
+
+def _shares(pred: np.ndarray, change: np.ndarray) -> dict:
+    n = int(pred.size)
+    opp = np.where(change == LEFT, RIGHT, LEFT)
+    return {"opposite": float(np.mean(pred == opp)) if n else None,
+            "same": float(np.mean(pred == change)) if n else None, "n": n}
+
+
+def after_change_report(ac, prob_ac: np.ndarray, keep_y=None, keep_prob=None, ks=AFTER_STEPS) -> dict:
+    """Opposite / same-direction change shares of after-change windows per k and pooled.
+
+    ``ac`` an AfterChangeSet, ``prob_ac`` its (n, 3) probabilities; ``keep_y`` / ``keep_prob`` the
+    headline set's labels and probabilities, for the share of its keep samples predicted as a change.
+    Rows of prob_ac that are not finite (windows no model scored) are left out.
+    """
+    prob_ac = np.asarray(prob_ac, dtype=np.float64).reshape(-1, 3)
+    if prob_ac.shape[0] != len(ac):
+        raise ValueError(f"prob has {prob_ac.shape[0]} rows, expected {len(ac)}")
+    ok = np.all(np.isfinite(prob_ac), axis=1)
+    pred = prob_ac.argmax(axis=1)
+    out = {"after_s": [kk * STEP_S for kk in ks], "opposite": [], "same": [], "n": [],
+           "n_unscored": int((~ok).sum())}
+    for kk in ks:
+        sel = ok & (ac.after_k == kk)
+        r = _shares(pred[sel], ac.change[sel])
+        for key in ("opposite", "same", "n"):
+            out[key].append(r[key])
+    out["pooled"] = _shares(pred[ok], ac.change[ok])
+    out["by_change"] = {}
+    for c in (LEFT, RIGHT):
+        sel_c = ok & (ac.change == c)
+        d = {"opposite": [], "same": [], "n": []}
+        for kk in ks:
+            r = _shares(pred[sel_c & (ac.after_k == kk)], ac.change[sel_c & (ac.after_k == kk)])
+            for key in d:
+                d[key].append(r[key])
+        d["pooled"] = _shares(pred[sel_c], ac.change[sel_c])
+        out["by_change"][LABELS[c]] = d
+    if keep_y is not None:
+        keep_prob = np.asarray(keep_prob, dtype=np.float64)
+        sel = (np.asarray(keep_y) == KEEP) & np.all(np.isfinite(keep_prob), axis=1)
+        out["keep_change_share"] = float(np.mean(keep_prob[sel].argmax(axis=1) != KEEP)) if sel.any() else None
+        out["n_keep"] = int(sel.sum())
+    return out
+
+
+def _fold_stats(reps: list[dict]) -> dict:
+    """mean / std over folds of after_change_report figures; counts summed."""
+    def ms(vals):
+        a = np.array([np.nan if v is None else v for v in vals], dtype=float)
+        if not np.isfinite(a).any():
+            return None, None
+        return float(np.nanmean(a)), float(np.nanstd(a))
+    r0 = reps[0]
+    out = {"after_s": r0["after_s"]}
+    for key in ("opposite", "same"):
+        cols = [ms([r[key][i] for r in reps]) for i in range(len(r0["after_s"]))]
+        out[key] = {"mean": [c[0] for c in cols], "std": [c[1] for c in cols]}
+    out["n"] = [int(sum(r["n"][i] for r in reps)) for i in range(len(r0["after_s"]))]
+    m_o, s_o = ms([r["pooled"]["opposite"] for r in reps])
+    m_s, s_s = ms([r["pooled"]["same"] for r in reps])
+    out["pooled_over_k"] = {"opposite": {"mean": m_o, "std": s_o}, "same": {"mean": m_s, "std": s_s},
+                            "n": int(sum(r["pooled"]["n"] for r in reps))}
+    if "keep_change_share" in r0:
+        m, sd = ms([r.get("keep_change_share") for r in reps])
+        out["keep_change_share"] = {"mean": m, "std": sd}
+        out["n_keep"] = int(sum(r.get("n_keep", 0) for r in reps))
+    return out
 
 
 def cross_validate(samples: SampleSet, fit, folds: int = 5, progress: bool = False, label: str = "",
-                   predict_fn=None) -> dict:
+                   predict_fn=None, after_change=None, oof_out: dict | None = None) -> dict:
     """k-fold CV split by group (md5 of the group id mod k); ``fit(train_samples) -> model``.
 
     ``predict_fn(model, samples) -> prob`` defaults to the HMM scorer (so baselines can share this).
+    ``after_change`` (an AfterChangeSet): each fold's model also scores the after-change windows of
+    its held-out groups (never trained on, never in the headline metrics) -> key ``after_change``.
+    ``oof_out`` (a dict) receives the out-of-fold probabilities: "prob" and "after_change_prob".
     """
     predict_fn = predict_fn or predict
     fold = np.array([fold_of(g, folds) for g in samples.group])
     oof = np.full((len(samples), 3), np.nan)
+    if after_change is not None:
+        ac_fold = np.array([fold_of(g, folds) for g in after_change.group], dtype=np.int64)
+        oof_ac = np.full((len(after_change), 3), np.nan)
+        ac_reps = []
     fold_reports = []
     it = range(folds)
     if progress:
@@ -146,6 +241,12 @@ def cross_validate(samples: SampleSet, fit, folds: int = 5, progress: bool = Fal
         p = predict_fn(model, samples.subset(test))
         oof[test] = p
         fold_reports.append(report(samples.subset(test), p))
+        if after_change is not None:
+            ac_test = ac_fold == k
+            pa = predict_fn(model, after_change.subset(ac_test)) if ac_test.any() else np.zeros((0, 3))
+            oof_ac[ac_test] = pa
+            ac_reps.append(after_change_report(after_change.subset(ac_test), pa,
+                                               samples.y[test], p))
     out = {"horizons_s": list(HORIZONS_S), "folds_k": folds, "split": "md5(group) mod k"}
     for key in METRIC_KEYS:
         vals = np.array([[np.nan if v is None else v for v in r[key]] for r in fold_reports], dtype=float)
@@ -160,6 +261,15 @@ def cross_validate(samples: SampleSet, fit, folds: int = 5, progress: bool = Fal
                         for i in range(len(HORIZONS_S))]
     out["pooled"] = report(samples, oof)
     out["folds"] = fold_reports
+    if after_change is not None:
+        ac_out = _fold_stats(ac_reps)
+        ac_out["pooled"] = after_change_report(after_change, oof_ac, samples.y, oof)
+        ac_out["folds"] = ac_reps
+        out["after_change"] = ac_out
+    if oof_out is not None:
+        oof_out["prob"] = oof
+        if after_change is not None:
+            oof_out["after_change_prob"] = oof_ac
     out["seconds"] = round(time.time() - t0, 1)
     return out
 
@@ -288,3 +398,86 @@ def format_table(rep: dict, keys=("accuracy", "macro_f1", "balanced_accuracy", "
     lines.append("n left/right/keep " + " ".join(f"{n['left'][i]:>3}/{n['right'][i]:>3}/{n['keep'][i]:<4}".rjust(11)
                                                for i in range(len(hs))))
     return "\n".join(lines)
+
+
+def _cell(m, sd=None) -> str:
+    if m is None:
+        return f"{'-':>13}"
+    if sd is not None:
+        return f"{m:.3f}±{sd:.3f}".rjust(13)
+    return f"{m:>13.3f}"
+
+
+def format_after_change(ac: dict) -> str:
+    """The after-change table: per k and pooled, opposite / same-direction change shares and counts."""
+    hs = ac["after_s"]
+    lines = ["after-change windows (truth keep; not in the metrics above)",
+             "t - t_c [s]    " + " ".join(f"{h:>13.1f}" for h in hs) + f"{'pooled':>14}"]
+    pooled = ac.get("pooled_over_k") or ac["pooled"]
+    for key, lab in (("opposite", "opposite dir"), ("same", "same dir")):
+        v = ac[key]
+        cells = [_cell(_mean(v)[i], (_std(v) or [None] * len(hs))[i]) for i in range(len(hs))]
+        pv = pooled[key]
+        cells.append(" " + _cell(_mean(pv) if isinstance(pv, dict) else pv, _std(pv) if isinstance(pv, dict) else None))
+        lines.append(f"{lab:<15}" + " ".join(cells))
+    n_pooled = pooled["n"]
+    lines.append(f"{'n':<15}" + " ".join(f"{n:>13}" for n in ac["n"]) + f"{n_pooled:>14}")
+    kc = ac.get("keep_change_share")
+    if kc is not None:
+        m, sd = (_mean(kc), _std(kc)) if isinstance(kc, dict) else (kc, None)
+        if m is not None:
+            spread = f" ± {sd:.3f}" if sd is not None else ""
+            lines.append(f"ordinary keep samples predicted as a change: {m:.3f}{spread} (n {ac.get('n_keep')})")
+    return "\n".join(lines)
+
+
+def plot_after_change(samples: SampleSet, prob: np.ndarray, ac, prob_ac: np.ndarray, outdir: str | Path,
+                      title: str = "", name: str = "around_lane_change.png") -> Path:
+    """Mean and 10-90 % band of P(left), P(right), P(keep) against time relative to the lane change.
+
+    Before t_c (t = -h, h = 3 ... 0.5 s): the lane-change samples of horizon h; t = 0: h = 0 (last step
+    already in the new lane); after t_c (t = k x 0.5 s, k = 1 ... 4): the after-change windows. One panel
+    per direction of the change. Rows with non-finite probabilities are left out.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    prob = np.asarray(prob, float)
+    prob_ac = np.asarray(prob_ac, float).reshape(-1, 3)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    colours = ("tab:blue", "tab:red", "tab:gray")
+    for ax, c in zip(axes, (LEFT, RIGHT)):
+        ts, groups = [], []
+        for h in sorted(HORIZONS_S, reverse=True):
+            sel = (samples.y == c) & np.isclose(samples.h, h) & np.all(np.isfinite(prob), axis=1)
+            ts.append(-h); groups.append(prob[sel])
+        for kk in AFTER_STEPS:
+            sel = (ac.change == c) & (ac.after_k == kk) & np.all(np.isfinite(prob_ac), axis=1)
+            ts.append(kk * STEP_S); groups.append(prob_ac[sel])
+        ts = np.array(ts)
+        n = np.array([g.shape[0] for g in groups])
+        for j, lab in enumerate(LABELS):
+            m = np.array([g[:, j].mean() if g.shape[0] else np.nan for g in groups])
+            lo = np.array([np.percentile(g[:, j], 10) if g.shape[0] else np.nan for g in groups])
+            hi = np.array([np.percentile(g[:, j], 90) if g.shape[0] else np.nan for g in groups])
+            ax.plot(ts, m, marker="o", color=colours[j], label=f"P({lab}) mean")
+            ax.fill_between(ts, lo, hi, color=colours[j], alpha=0.15, lw=0)
+        ax.axvline(0, color="k", lw=1, ls="--")
+        ax.set_xlim(-3.2, 3.2)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xticks(np.arange(-3, 3.01, 0.5))
+        ax.set_xlabel("time of the window's last step relative to the lane change t_c [s]")
+        ax.set_title(f"{LABELS[c]} changes (n per step {n.min()}-{n.max()})", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("predicted probability (line: mean, band: 10-90 %)")
+    axes[0].legend(loc="center left", fontsize=8)
+    fig.suptitle((title + ": " if title else "") + "before t_c lane-change samples (t = -h), after t_c after-change "
+                 "windows (defined up to +2.0 s)", fontsize=9)
+    fig.tight_layout()
+    path = outdir / name
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -16,6 +16,11 @@ vehicle's smoothed reference point, i.e. the mean of its 0.5 s bin of 10 Hz stat
   run began with a lane transition inside the track), followed by >= 5.0 s more in the same run
   within the track; along a run they are taken greedily at most every 2.0 s. The same keep
   samples serve every h.
+* **After-change** windows (false-alarm check, reported beside the headline metrics): for every
+  lane change at ``t_c``, the windows whose last step is ``t_c + k x 0.5 s``, k = 1 ... 4, wholly
+  inside the vehicle's grid segment, with the new run going on for >= 3.0 s after the last step.
+  Truth keep. They live in a separate AfterChangeSet (build_after_change) and are never part of
+  build_samples' output, training, accuracy, macro-F1 or the confusion matrix.
 """
 from __future__ import annotations
 
@@ -213,3 +218,123 @@ def build_samples(scenes: list[Scene], feature_set: str, params: RegionParams = 
     out.meta = {"feature_set": resolve_feature_set(feature_set), "smooth_s": smooth_s,
                 "region_params": params.to_dict(), "n_scenes": len(scenes)}
     return out
+
+
+# ---------------------------------------------------------------------- after-change windows
+AFTER_STEPS = (1, 2, 3, 4)          # k: last step at t_c + k * 0.5 s
+AFTER_STAY_S = 3.0                  # the vehicle stays in the new lane this long after the last step
+
+
+@dataclass
+class AfterChangeSet(SampleSet):
+    """Windows just after a lane change (EVALUATION.md "Windows just after a lane change").
+
+    Truth keep (y = KEEP, h = NaN) but kept apart from every headline SampleSet: build_samples never
+    returns them, and ``meta["after_change"]`` is True. ``after_k`` is k (last step at t_c + k x
+    0.5 s), ``change`` the direction (LEFT / RIGHT) of the preceding lane change.
+    """
+
+    after_k: np.ndarray = None
+    change: np.ndarray = None
+
+    @property
+    def after_s(self) -> np.ndarray:
+        return self.after_k * STEP_S
+
+    def subset(self, mask) -> "AfterChangeSet":
+        m = np.asarray(mask)
+        base = SampleSet.subset(self, m)
+        return AfterChangeSet(**{f: getattr(base, f) for f in base.__dataclass_fields__},
+                              after_k=self.after_k[m], change=self.change[m])
+
+    @staticmethod
+    def concat(sets: list["AfterChangeSet"]) -> "AfterChangeSet":
+        sets = [s for s in sets if s is not None]
+        base = SampleSet.concat(sets)
+        return AfterChangeSet(**{f: getattr(base, f) for f in base.__dataclass_fields__},
+                              after_k=np.concatenate([s.after_k for s in sets]),
+                              change=np.concatenate([s.change for s in sets]))
+
+
+def after_change_series(series: VehicleSeries, rel: np.ndarray, step_s: float = STEP_S, T: int = WINDOW_STEPS,
+                        ks=AFTER_STEPS, stay_s: float = AFTER_STAY_S) -> list[tuple[int, int, int]]:
+    """(end index, direction of the change, k) of a vehicle's after-change windows.
+
+    For every lane change of label_series at index c: the window ending at c + k, wholly inside the
+    contiguous grid segment, with the run that starts at c going on for >= stay_s after its last step.
+    """
+    stay = int(round(stay_s / step_s))
+    events, _, _ = label_series(series, rel, step_s, T)
+    k = series.k
+    breaks = np.flatnonzero(np.diff(k) != 1) + 1
+    bounds = np.r_[0, breaks, k.size]
+    out = []
+    for ev in events:
+        c = ev.index
+        seg = int(np.searchsorted(bounds, c, side="right")) - 1
+        a, b = int(bounds[seg]), int(bounds[seg + 1])
+        run_end = next(a + s1 for s0, s1, _ in runs(series.lane[a:b], rel) if a + s0 == c)   # exclusive
+        for kk in ks:
+            e = c + kk
+            if e - (T - 1) >= a and e + stay <= run_end - 1:
+                out.append((e, ev.label, int(kk)))
+    return out
+
+
+def scene_after_change(scene: Scene, feature_set: str, params: RegionParams = RegionParams(),
+                       smooth_s: float = SMOOTH_S, series: list[VehicleSeries] | None = None) -> AfterChangeSet:
+    fs = resolve_feature_set(feature_set)
+    cols = columns(fs)
+    if series is None:
+        series = scene_series(scene, fs, params, smooth_s=smooth_s)
+    rel = scene.lane_map.relation_matrix
+    lm = scene.lane_map
+    T = WINDOW_STEPS
+    X, t_end, lane_id, hl, hr, veh, ak, ch = [], [], [], [], [], [], [], []
+    for s in series:
+        for e, lab, kk in after_change_series(s, rel):
+            X.append(s.rows[e - T + 1:e + 1])
+            t_end.append(float(s.k[e] * s.step_s))
+            li, lf = int(s.lane[e]), int(s.lane[e - T + 1])
+            lane_id.append(lm.lanes[li].lane_id if li >= 0 else "")
+            hl.append(bool(any(lm.has_left[i] for i in (li, lf) if i >= 0)))
+            hr.append(bool(any(lm.has_right[i] for i in (li, lf) if i >= 0)))
+            veh.append(s.vehicle_id)
+            ak.append(kk)
+            ch.append(lab)
+    n = len(ak)
+    return AfterChangeSet(
+        np.array(X, dtype=np.float64).reshape(n, T, len(cols)), np.full(n, KEEP, dtype=np.int64),
+        np.full(n, np.nan), np.array([scene.group] * n, dtype=object), np.array([scene.scene_id] * n, dtype=object),
+        np.array(veh, dtype=object), np.array(t_end, dtype=np.float64), np.array(lane_id, dtype=object),
+        np.array(hl, dtype=bool), np.array(hr, dtype=bool), fs, cols, {"after_change": True},
+        after_k=np.array(ak, dtype=np.int64), change=np.array(ch, dtype=np.int64))
+
+
+def build_after_change(scenes: list[Scene], feature_set: str, params: RegionParams = RegionParams(),
+                       smooth_s: float = SMOOTH_S) -> AfterChangeSet:
+    """The after-change windows of all scenes (never part of build_samples' output)."""
+    out = AfterChangeSet.concat([scene_after_change(sc, feature_set, params, smooth_s) for sc in scenes])
+    out.meta = {"after_change": True, "feature_set": resolve_feature_set(feature_set), "smooth_s": smooth_s,
+                "region_params": params.to_dict(), "n_scenes": len(scenes)}
+    return out
+
+
+def build_samples_and_after_change(scenes: list[Scene], feature_set: str, params: RegionParams = RegionParams(),
+                                   smooth_s: float = SMOOTH_S, progress: bool = False):
+    """(build_samples(...), build_after_change(...)) from one pass of scene_series per scene."""
+    fs = resolve_feature_set(feature_set)
+    it = scenes
+    if progress:
+        from .progress import bar as tqdm
+        it = tqdm(scenes, desc=f"windows ({fs})", unit="scene", leave=False)
+    sets, acs = [], []
+    for sc in it:
+        ser = scene_series(sc, fs, params, smooth_s=smooth_s)
+        sets.append(scene_samples(sc, feature_set, params, smooth_s, series=ser))
+        acs.append(scene_after_change(sc, feature_set, params, smooth_s, series=ser))
+    out = SampleSet.concat(sets)
+    out.meta = {"feature_set": fs, "smooth_s": smooth_s, "region_params": params.to_dict(), "n_scenes": len(scenes)}
+    ac = AfterChangeSet.concat(acs)
+    ac.meta = dict(out.meta, after_change=True)
+    return out, ac
