@@ -95,7 +95,12 @@ def cmd_train(a) -> int:
 
     s = _settings(a.config, a.set)
     t0 = time.time()
-    samples, desc = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s)
+    if s.after_change_keep:
+        from .samples import with_after_change_keep
+        samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True)
+        samples = with_after_change_keep(samples, ac)
+    else:
+        samples, desc = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s)
     _print_counts(samples)
     model = train(samples, s, progress=True, data_desc=desc)
     model.meta["command"] = " ".join(["driving-intention"] + sys.argv[1:]) if a.record_command else ""
@@ -145,7 +150,12 @@ def cmd_cv(a) -> int:
     samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True)
     _print_counts(samples)
     oof = {}
-    rep = cross_validate(samples, lambda tr: train(tr, s), folds=a.folds, progress=True, label=s.label(),
+    if s.after_change_keep:                       # the training folds' after-change windows as keep
+        from .samples import with_after_change_keep
+        fit = lambda tr: train(with_after_change_keep(tr, ac), s)   # noqa: E731
+    else:
+        fit = lambda tr: train(tr, s)                               # noqa: E731
+    rep = cross_validate(samples, fit, folds=a.folds, progress=True, label=s.label(),
                          after_change=ac, oof_out=oof)
     rep.update({"settings": s.to_dict(), "data": desc, "label": s.label()})
     write_json(rep, a.json)

@@ -338,3 +338,13 @@ def build_samples_and_after_change(scenes: list[Scene], feature_set: str, params
     ac = AfterChangeSet.concat(acs)
     ac.meta = dict(out.meta, after_change=True)
     return out, ac
+
+
+def with_after_change_keep(samples: SampleSet, ac: AfterChangeSet) -> SampleSet:
+    """Training windows plus the after-change windows of the same groups as keep windows (training
+    setting ``after_change_keep``); the groups of a held-out fold stay out."""
+    groups = set(samples.group.tolist())
+    sub = ac.subset(np.fromiter((g in groups for g in ac.group), dtype=bool, count=len(ac)))
+    out = SampleSet.concat([samples, sub])
+    out.meta = dict(samples.meta, after_change_keep=len(sub))
+    return out

@@ -192,3 +192,21 @@ def test_cli_evaluate_and_cv_report_after_change(commonroad_dir, tmp_path):
     assert set(a["opposite"]) == {"mean", "std"} and len(a["folds"]) == 2
     assert sum(a["n"]) == a["pooled"]["pooled"]["n"] == sum(f["pooled"]["n"] for f in a["folds"])
     assert (tmp_path / "cvplots" / "around_lane_change.png").stat().st_size > 1000
+
+
+def test_after_change_keep_adds_only_the_training_groups_windows_as_keep():
+    """Training setting after_change_keep: the after-change windows of the groups being trained on join
+    the keep windows; a held-out group's never do."""
+    from driving_intention.samples import with_after_change_keep
+    sa = scene(track("a", 0, 30, ramp(10, 13, CENTRE[1], CENTRE[0])))
+    sb = scene(track("b", 0, 30, ramp(10, 13, CENTRE[1], CENTRE[2])))
+    sb.scene_id = sb.group = "t"
+    s = build_samples([sa, sb], "target")
+    ac = build_after_change([sa, sb], "target")
+    assert set(ac.group) == {"s", "t"}
+    train = s.subset(s.group == "s")
+    out = with_after_change_keep(train, ac)
+    added = len(out) - len(train)
+    assert added == int(np.sum(ac.group == "s")) > 0
+    assert np.all(out.y[len(train):] == KEEP) and set(out.group[len(train):]) == {"s"}
+    assert np.all(np.isnan(out.h[len(train):]))

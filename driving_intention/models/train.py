@@ -27,6 +27,7 @@ Settings file (config/train/*.yaml), all keys optional::
     decision_mlp_alpha: 0.1       # ... their L2 penalty
     decision_C: 1.0               # logistic: inverse L2 strength, or auto (grouped inner CV)
     lc_weight: per_horizon        # logistic: weight of a lane-change window (per_horizon = 1/7)
+    after_change_keep: false      # also train on the after-change windows (EVALUATION.md) as keep
     seed: 0
     n_jobs: 2                     # processes fitting the three HMMs
     smooth_s: 0.5                 # state smoothing of the windows (windows.py)
@@ -79,6 +80,7 @@ class TrainSettings:
     decision_mlp_alpha: float = 0.1
     decision_C: object = 1.0
     lc_weight: object = "per_horizon"
+    after_change_keep: bool = False
     seed: int = 0
     n_jobs: int = 2
     smooth_s: float = 0.5
@@ -128,6 +130,7 @@ class TrainSettings:
         need(isinstance(self.smooth_s, (int, float)) and self.smooth_s >= 0, "smooth_s must be >= 0")
         need(self.priors in ("empirical", "uniform"), f"priors must be empirical or uniform, got {self.priors!r}")
         need(isinstance(self.topology_mask, bool), "topology_mask must be true or false")
+        need(isinstance(self.after_change_keep, bool), "after_change_keep must be true or false")
         need(self.decision in ("bayes", "logistic"), f"decision must be bayes or logistic, got {self.decision!r}")
         if self.bands is not None:
             ok = isinstance(self.bands, list) and self.bands and all(
