@@ -174,6 +174,20 @@ def label_series(series: VehicleSeries, rel: np.ndarray, step_s: float = STEP_S,
     return events, lc, keep
 
 
+def _window_fields(s: VehicleSeries, e: int, lm, X, t_end, lane_id, hl, hr, veh, T: int = WINDOW_STEPS) -> None:
+    """Append the window of series ``s`` ending at index ``e``: rows, end time, lane id, sides, vehicle."""
+    X.append(s.rows[e - T + 1:e + 1])
+    t_end.append(float(s.k[e] * s.step_s))
+    li = int(s.lane[e])
+    lf = int(s.lane[e - T + 1])
+    lane_id.append(lm.lanes[li].lane_id if li >= 0 else "")
+    # a change to a side is possible when the lane at the start or at the end of the window has a
+    # neighbour there (at h = 0 the window ends in the new lane)
+    hl.append(bool(any(lm.has_left[i] for i in (li, lf) if i >= 0)))
+    hr.append(bool(any(lm.has_right[i] for i in (li, lf) if i >= 0)))
+    veh.append(s.vehicle_id)
+
+
 def scene_samples(scene: Scene, feature_set: str, params: RegionParams = RegionParams(),
                   smooth_s: float = SMOOTH_S, series: list[VehicleSeries] | None = None) -> SampleSet:
     fs = resolve_feature_set(feature_set)
@@ -187,17 +201,8 @@ def scene_samples(scene: Scene, feature_set: str, params: RegionParams = RegionP
         _, lc, keep = label_series(s, rel)
         items = [(e, lab, hh) for e, lab, hh in lc] + [(e, KEEP, np.nan) for e in keep]
         for e, lab, hh in items:
-            X.append(s.rows[e - T + 1:e + 1])
-            y.append(lab); h.append(hh); t_end.append(float(s.k[e] * s.step_s))
-            li = int(s.lane[e])
-            lf = int(s.lane[e - T + 1])
-            lm = scene.lane_map
-            lane_id.append(lm.lanes[li].lane_id if li >= 0 else "")
-            # a change to a side is possible when the lane at the start or at the end of the window
-            # has a neighbour there (at h = 0 the window ends in the new lane)
-            hl.append(bool(any(lm.has_left[i] for i in (li, lf) if i >= 0)))
-            hr.append(bool(any(lm.has_right[i] for i in (li, lf) if i >= 0)))
-            veh.append(s.vehicle_id)
+            _window_fields(s, e, scene.lane_map, X, t_end, lane_id, hl, hr, veh)
+            y.append(lab); h.append(hh)
     n = len(y)
     F = len(cols)
     return SampleSet(
@@ -293,13 +298,7 @@ def scene_after_change(scene: Scene, feature_set: str, params: RegionParams = Re
     X, t_end, lane_id, hl, hr, veh, ak, ch = [], [], [], [], [], [], [], []
     for s in series:
         for e, lab, kk in after_change_series(s, rel):
-            X.append(s.rows[e - T + 1:e + 1])
-            t_end.append(float(s.k[e] * s.step_s))
-            li, lf = int(s.lane[e]), int(s.lane[e - T + 1])
-            lane_id.append(lm.lanes[li].lane_id if li >= 0 else "")
-            hl.append(bool(any(lm.has_left[i] for i in (li, lf) if i >= 0)))
-            hr.append(bool(any(lm.has_right[i] for i in (li, lf) if i >= 0)))
-            veh.append(s.vehicle_id)
+            _window_fields(s, e, lm, X, t_end, lane_id, hl, hr, veh)
             ak.append(kk)
             ch.append(lab)
     n = len(ak)
