@@ -144,10 +144,6 @@ class OnlinePredictor:
         self.over_limit_reason = f"beyond max_vehicles = {self.cfg.max_vehicles} vehicles in one message"
 
     @property
-    def table(self) -> VehicleHistory:       # the name of earlier versions
-        return self.history
-
-    @property
     def tracked(self) -> int:
         return len(self.history)
 
@@ -396,12 +392,8 @@ class OnlinePredictor:
         if not need.any():
             return
         a, w = np.nonzero(need)
-        ps = slots[a]
+        ps = slots[a]            # distinct pairs: a cycle's slots are distinct, a window's steps too
         pk = kk[a, w]
-        # a pair may appear twice (not with one window per vehicle, but be safe): compute it once
-        key = ps * (1 << 40) + (pk - pk.min())
-        _, first = np.unique(key, return_index=True)
-        ps, pk = ps[first], pk[first]
         g = pk * cfg.grid_s
         st = H.states(ps, g, cfg.smooth_s, cfg.max_gap_s, cfg.max_extrapolation_s)
         newest = H.newest[ps]
