@@ -318,39 +318,20 @@ class PredictorNode(Node):
         except Exception as exc:  # noqa: BLE001
             self._count_once("unreadable message", f"unreadable message ({type(exc).__name__}: {exc})")
             return
+        stamp, frame, vid = ob[0], ob[1], ob[2]
+        a = np.array(ob[3:9], dtype=np.float64).reshape(1, 6)
+        reasons = [convert.REASON_TWIST] if not np.isfinite(a[0, 3]) else None  # Odometry always has a twist
+        batch = Batch([vid], a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], reasons)
         try:
-            stamp, frame, vid = ob[0], ob[1], ob[2]
-            a = np.array(ob[3:9], dtype=np.float64).reshape(1, 6)
-            reasons = [convert.REASON_TWIST] if not np.isfinite(a[0, 3]) else None  # Odometry always has a twist
-            batch = Batch([vid], a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], reasons)
-            problem = convert.stamp_problem(msg.header.stamp)
-            if problem:
-                self.predictor.reject(stamp, batch, problem, cause=problem)
-                self._log_once(problem, f"message rejected: {problem}")
-                return
-            if p["frame_id"] and frame != p["frame_id"]:
-                reason = f"frame_id {frame!r} is not the expected {p['frame_id']!r}"
-                self.predictor.reject(stamp, batch, reason, cause="wrong frame_id")
-                self._log_once("wrong frame_id", f"message rejected: {reason}")
+            if self._refused(stamp, frame, batch, convert.stamp_problem(msg.header.stamp)) is not None:
                 return
             res = self.predictor.observe(stamp, batch)
-            if not res.accepted:
-                self._log_once(res.message_cause, f"message rejected: {res.message_reason}")
-            for r, n in res.rejected.items():
-                self._log_once(r, f"{n} vehicle(s): {r}")
-            for r, n in res.notices.items():
-                self._log_once(r, f"{n} vehicle(s): {r}", prefix="input problem: ")
+            self._log_answer(res)
             if res.accepted:
                 self._odom_header = msg.header
                 self._odometry_cycles(t0)
         except Exception as exc:  # noqa: BLE001 - log, count, restart the windows, keep running
-            key = f"internal error {type(exc).__name__}"
-            self.predictor.rejections[key] += 1
-            if key not in self._warned:
-                self._warned.add(key)
-                self.get_logger().error(f"odometry input failed ({type(exc).__name__}: {exc}); all windows "
-                                        f"restarted; logged once per kind:\n{traceback.format_exc()}")
-            self.predictor.restart()
+            self._internal_error(exc, msg.header, stamp, frame, batch, answered=True)   # answers come per cycle
             self._next_cycle = -math.inf
 
     def _odometry_cycles(self, t0: float) -> None:
@@ -373,8 +354,7 @@ class PredictorNode(Node):
         header = Header(stamp=convert.sec_to_stamp(t), frame_id=p["frame_id"] or self._odom_header.frame_id)
         try:
             ans = self.predictor.cycle(t)
-            for r, n in ans.notices.items():
-                self._log_once(r, f"{n} vehicle(s): {r}", prefix="input problem: ")
+            self._log_answer(ans)
             batch = Batch(ans.ids, ans.x, ans.y, ans.heading, np.full(len(ans.ids), np.nan),
                           np.full(len(ans.ids), p["odometry_length"]), np.full(len(ans.ids), p["odometry_width"]))
         except Exception as exc:  # noqa: BLE001
@@ -388,31 +368,41 @@ class PredictorNode(Node):
         p = self.params
         published = False
         try:
-            if problem:
-                ans = self.predictor.reject(stamp, batch, problem, cause=problem)
-                self._log_once(problem, f"message rejected: {problem}")
-            elif p["frame_id"] and frame != p["frame_id"]:
-                reason = f"frame_id {frame!r} is not the expected {p['frame_id']!r}"
-                ans = self.predictor.reject(stamp, batch, reason, cause="wrong frame_id")
-                self._log_once("wrong frame_id", f"message rejected: {reason}")
-            else:
+            ans = self._refused(stamp, frame, batch, problem)
+            if ans is None:
                 ans = self.predictor.update(stamp, batch)
-                if not ans.accepted:
-                    self._log_once(ans.message_cause, f"message rejected: {ans.message_reason}")
-                else:
-                    for r, n in ans.rejected.items():
-                        self._log_once(r, f"{n} vehicle(s): {r}")
-                    for r, n in ans.notices.items():
-                        self._log_once(r, f"{n} vehicle(s): {r}", prefix="input problem: ")
-                    n_off = int(np.count_nonzero(ans.status == STATUS_OFF_MAP))
-                    if n_off:
-                        self._log_once("off map", f"{n_off} vehicle(s) not on any lane of the lane map "
-                                                  f"{self.lane_map.name!r} (answered with STATUS_OFF_MAP; "
-                                                  "counted as off_map in the diagnostics)", prefix="")
+                self._log_answer(ans)
             header = Header(stamp=in_header.stamp, frame_id=p["frame_id"] or frame)
             published = self._publish(ans, batch, header, stamp, t0)
         except Exception as exc:  # noqa: BLE001 - log, count, answer, restart the windows, keep running
             self._internal_error(exc, in_header, stamp, frame, batch, answered=published)
+
+    def _refused(self, stamp: float, frame: str, batch: Batch, problem: str):
+        """The answer to a message refused as a whole (a bad header stamp, another frame), counted and
+        logged once per cause; None when the message passes."""
+        p = self.params
+        if problem:
+            self._log_once(problem, f"message rejected: {problem}")
+            return self.predictor.reject(stamp, batch, problem, cause=problem)
+        if p["frame_id"] and frame != p["frame_id"]:
+            reason = f"frame_id {frame!r} is not the expected {p['frame_id']!r}"
+            self._log_once("wrong frame_id", f"message rejected: {reason}")
+            return self.predictor.reject(stamp, batch, reason, cause="wrong frame_id")
+        return None
+
+    def _log_answer(self, ans) -> None:
+        """Log once per cause what the predictor refused or noticed in a message or cycle."""
+        if not ans.accepted:
+            self._log_once(ans.message_cause, f"message rejected: {ans.message_reason}")
+            return
+        for r, n in ans.rejected.items():
+            self._log_once(r, f"{n} vehicle(s): {r}")
+        for r, n in ans.notices.items():
+            self._log_once(r, f"{n} vehicle(s): {r}", prefix="input problem: ")
+        n_off = int(np.count_nonzero(ans.status == STATUS_OFF_MAP))
+        if n_off:
+            self._log_once("off map", f"{n_off} vehicle(s) not on any lane of the lane map {self.lane_map.name!r} "
+                                      "(answered with STATUS_OFF_MAP; counted as off_map in the diagnostics)", prefix="")
 
     def _publish(self, ans, batch: Batch, header: Header, stamp: float, t0: float) -> bool:
         """Publish an answer (and the markers and diagnostics that are due)."""
