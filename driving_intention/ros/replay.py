@@ -67,8 +67,8 @@ MAP_TIMEOUT_S = 20.0
 MATCH_TIMEOUT_S = 30.0
 MAX_ANSWER_AGE_S = 1.0     # a sample takes an answer at most this much older than its window end
 WARMUP_S = 4.0             # a vehicle's first 4 s of stamps (of each appearance) are its warm-up
-STALE_S = 2.0              # a vehicle unseen this long (stamps) starts a new appearance (the node's stale_s)
-INPUT_LATENCY_S = 0.1      # the node's input_latency_s (its default): odometry cycles lag the newest input
+STALE_S = 2.0              # a vehicle unseen this long (stamps) starts a new appearance (given to the node)
+INPUT_LATENCY_S = 0.1      # the node's input_latency_s (given to it): odometry cycles lag the newest input
 SLICE_S = 0.1              # --fast with Odometry: publish this much record time, then wait for the node
 SLICE_WAIT_S = 0.5         # ... at most this long for an answer that covers the slice
 ODOM_DRAIN_S = 2.0         # Odometry: before a lane map and at the end, wait at most this long
@@ -195,9 +195,9 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
         map_file.write_text(first_text)
         params = {**topics, "input_qos": "reliable", "input_qos_depth": depth,
                   "model_file": str(Path(model_path).resolve()), "lane_map_file": str(map_file), "frame_id": frame_id,
-                  "publish_markers": False}
-        if odometry:
-            params["input_type"] = "odometry"
+                  "publish_markers": False, "stale_s": STALE_S}
+        if odometry:                    # the cycle timing the pacing below relies on, not assumed
+            params.update(input_type="odometry", input_latency_s=INPUT_LATENCY_S)
         with Predictor(params, domain_id=domain, log_path=log_path) as node_proc:
             try:
                 facts = _run(reader, in_conns, map_conns, node_proc, topics, first_map.digest(), rate, window,
