@@ -70,6 +70,7 @@ from ..datasets.rosbag import (GROUND_TRUTH_FORMAT, GROUND_TRUTH_TOPIC, GROUND_T
                                LANE_MAP_TOPIC, NS, ODOMETRY_TOPIC, ODOMETRY_TYPE, STRING_TYPE, TRACKED_TYPE, stamp_ns,
                                time_restore_method)
 from ..lanes import LaneMap
+from ..resample import states_at, track_windows, window_len
 from ..tracks import Scene
 
 REPO = Path(__file__).resolve().parents[2]
@@ -349,29 +350,24 @@ class _FeedSegment:
 
 
 class _TrackSampler:
-    """States of one track at arbitrary bag times: linear in x, y, speed; heading on the circle."""
+    """States of one track at arbitrary bag times: resample.states_at without smoothing (linear in x, y,
+    speed; heading on the circle), not across a gap of more than FILL_GAP_S between two observations."""
 
     def __init__(self, tr, off: int):
+        from ..windows import track_values
         self.tr = tr
         self.ns = np.array([off + stamp_ns(t) for t in tr.t], dtype=np.int64)
-        self.c, self.s = np.cos(tr.heading), np.sin(tr.heading)
+        self.rel = (self.ns - self.ns[0]) / NS          # seconds from the first observation (precision)
+        self.vals = track_values(tr)
+        dts = np.diff(self.rel)
+        self.k = min(window_len(0.0, FILL_GAP_S, float(dts.min()) if dts.size else 0.1), self.ns.size)
 
     def at(self, ns: np.ndarray):
-        """(mask, x, y, heading, speed) at times ns (inside the track's span and not across a gap of more
-        than FILL_GAP_S between two observations)."""
-        ns = np.asarray(ns, dtype=np.int64)
-        t0 = self.ns[0]
-        rel = (self.ns - t0) / NS
-        q = (ns - t0) / NS
-        inside = (ns >= self.ns[0]) & (ns <= self.ns[-1])
-        if self.ns.size > 1:
-            j = np.clip(np.searchsorted(self.ns, ns, side="right"), 1, self.ns.size - 1)
-            gap = (self.ns[j] - self.ns[j - 1]) > stamp_ns(FILL_GAP_S)
-            on = (self.ns[j - 1] == ns) | (self.ns[j] == ns)
-            inside &= ~gap | on
-        tr = self.tr
-        h = np.arctan2(np.interp(q, rel, self.s), np.interp(q, rel, self.c))
-        return inside, np.interp(q, rel, tr.x), np.interp(q, rel, tr.y), h, np.interp(q, rel, tr.speed)
+        """(mask, x, y, heading, speed) at times ns (inside the track's span)."""
+        q = (np.asarray(ns, dtype=np.int64) - self.ns[0]) / NS
+        tw, vw = track_windows(self.rel, self.vals, q, self.k)
+        st = states_at(tw, vw, q, 0.0, FILL_GAP_S, 0.0)
+        return st.covered, st.x, st.y, st.heading, st.speed
 
 
 def _increasing(ns: np.ndarray) -> np.ndarray:
