@@ -88,11 +88,14 @@ class LogisticBaseline:
         return self._proba(self.models[None if not self.per_horizon else h], Z)
 
 
-def cv_pooled(samples: SampleSet, folds: int = 5, progress: bool = False, label: str = "") -> dict:
-    """Cross-validation of the pooled LR (evaluation.cross_validate's report, per-fold figures kept)."""
+def cv_pooled(samples: SampleSet, folds: int = 5, progress: bool = False, label: str = "",
+              after_change=None) -> dict:
+    """Cross-validation of the pooled LR (evaluation.cross_validate's report, per-fold figures kept;
+    ``after_change``: also the after-change windows of the held-out groups)."""
     from .evaluation import cross_validate
     return cross_validate(samples, lambda tr: LogisticBaseline().fit(tr), folds=folds,
-                          predict_fn=lambda m, te: m.predict_proba(te), progress=progress, label=label)
+                          predict_fn=lambda m, te: m.predict_proba(te), progress=progress, label=label,
+                          after_change=after_change)
 
 
 def cv_per_horizon(samples: SampleSet, folds: int = 5) -> dict:

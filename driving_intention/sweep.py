@@ -155,7 +155,8 @@ def _samples(data: Path, feature_set: str, settings=None):
     smooth = settings.smooth_s if settings is not None else 0.5
     key = (str(data), fs, json.dumps(region.to_dict(), sort_keys=True), smooth)
     if key not in _SAMPLES:
-        _SAMPLES[key] = load_samples([data], fs, region, smooth, progress=False)[0]
+        samples, _, ac = load_samples([data], fs, region, smooth, progress=False, after_change=True)
+        _SAMPLES[key] = (samples, ac)
     return _SAMPLES[key]
 
 
@@ -163,22 +164,27 @@ def run_one(run: dict, data: Path, folds: int) -> dict:
     from .baselines import cv_per_horizon, cv_pooled, heuristic_predict
     from .evaluation import cross_validate
     from .models.train import TrainSettings, train
+    from .samples import with_after_change_keep
 
     t0 = time.time()
     kind = run["type"]
     if kind == "hmm":
         s = TrainSettings.from_dict(dict(run["config"]), run["label"])
-        samples = _samples(data, s.feature_set, s)
-        rep = cross_validate(samples, lambda tr: train(tr, s), folds=folds, progress=True, label=run["label"])
+        samples, ac = _samples(data, s.feature_set, s)
+        if s.after_change_keep:                    # the training folds' after-change windows as keep
+            fit = lambda tr: train(with_after_change_keep(tr, ac), s)   # noqa: E731
+        else:
+            fit = lambda tr: train(tr, s)            # noqa: E731
+        rep = cross_validate(samples, fit, folds=folds, progress=True, label=run["label"], after_change=ac)
         rep["settings"] = s.to_dict()
     else:
-        samples = _samples(data, "target")
+        samples, ac = _samples(data, "target")
         if kind == "heuristic":
             rep = cross_validate(samples, lambda tr: None, folds=folds,
-                                 predict_fn=lambda m, te: heuristic_predict(te))
+                                 predict_fn=lambda m, te: heuristic_predict(te), after_change=ac)
         elif kind == "lr_pooled":
-            rep = cv_pooled(samples, folds, progress=True, label=run["label"])
-        elif kind == "lr_per_h":
+            rep = cv_pooled(samples, folds, progress=True, label=run["label"], after_change=ac)
+        elif kind == "lr_per_h":     # a model per horizon: an after-change window (truth keep) has no h
             rep = cv_per_horizon(samples, folds)
         else:
             raise ValueError(f"unknown run type {kind!r}")
@@ -233,17 +239,31 @@ def cmd_sweep(a) -> int:
                     write_json(rep, path)
                     status = f"{rep['seconds']} s"
                 f1 = rep["macro_f1"]["mean"]
+                acs = _after_change_summary(rep)
+                after = "" if not acs else (f"; after a change: opposite {acs['after_change_opposite']:.3f}, "
+                                            f"same {acs['after_change_same']:.3f}")
                 print(f"[{done}/{total}] {name} / {dname} / {run['label']}: macro-F1 "
-                      + " ".join("-" if v is None else f"{v:.3f}" for v in f1) + f"  ({status})", flush=True)
+                      + " ".join("-" if v is None else f"{v:.3f}" for v in f1) + after + f"  ({status})", flush=True)
                 result["results"][dname].append(rep)
         write_json(result, out / f"{name}.json")
         png = plot_experiment(result, out / f"{name}.png")
         summary[name] = {"title": exp["title"], "png": png.name if png else None, "runs": {
-            d: {r["label"]: {k: r[k]["mean"] for k in ("accuracy", "macro_f1", "balanced_accuracy", "ece")}
+            d: {r["label"]: {**{k: r[k]["mean"] for k in ("accuracy", "macro_f1", "balanced_accuracy", "ece")},
+                             **_after_change_summary(r)}
                 for r in reps} for d, reps in result["results"].items()}}
         print(f"wrote {out / (name + '.json')}" + (f" and {png}" if png else ""))
     write_json(summary, summary_path)
     return 0
+
+
+def _after_change_summary(rep: dict) -> dict:
+    """The pooled (out-of-fold) opposite / same-direction shares of a run's after-change windows
+    (EVALUATION.md); empty for runs that do not score them (the per-horizon LR)."""
+    ac = rep.get("after_change")
+    if not ac or not ac.get("pooled") or ac["pooled"]["pooled"]["n"] == 0:
+        return {}
+    p = ac["pooled"]["pooled"]
+    return {"after_change_opposite": p["opposite"], "after_change_same": p["same"], "after_change_n": p["n"]}
 
 
 def plot_experiment(result: dict, path: Path):

@@ -15,7 +15,7 @@ from driving_intention.feeds import VARIANTS, FeedsError, markdown_table, parse_
 from driving_intention.lanes import LaneMap
 from driving_intention.ros.bag import BagWriteError, Feed, write_bag
 from driving_intention.ros.replay import match_answers
-from driving_intention.samples import build_samples
+from driving_intention.samples import build_after_change, build_samples
 from driving_intention.tracks import Scene, Track
 from test_bag import NGSIM_MAP, copy_commonroad, odometry_vehicles, raw_messages, run_cli
 
@@ -184,6 +184,7 @@ def test_feed_settings_are_checked(scenes, tmp_path):
 # ---------------------------------------------------------------------- samples
 def test_samples_identical_across_feed_variants(scenes, tmp_path):
     original = build_samples(scenes, "target.v2")
+    after = build_after_change(scenes, "target.v2")
     assert {0, 1, 2} <= set(original.y)
     for name, feed in VARIANTS.items():
         if feed.exact:
@@ -193,6 +194,10 @@ def test_samples_identical_across_feed_variants(scenes, tmp_path):
         gt = read_bag(bag).ground_truth
         S, ns = ground_truth_samples(gt)
         assert_same_labels(S, original)
+        A, ans = ground_truth_samples(gt, "after_change")
+        assert_same_labels(A, after) and np.array_equal(A.after_k, after.after_k) and \
+            np.array_equal(A.change, after.change)
+        assert len(A) > 0 and ans.dtype == np.int64
         offs = {g["scene_id"]: g["time_offset_ns"] for g in gt["scenes"]}
         assert np.array_equal(ns, [offs[sc] + stamp_ns(t) for sc, t in zip(S.scene, S.t_end)])
         assert gt["feed"]["input_type"] == feed.input_type
@@ -273,6 +278,15 @@ def test_replay_of_a_re_timed_bag_scores_the_original_samples(scenes, tmp_path):
     np.testing.assert_allclose(res.prob, prob, rtol=0, atol=1e-5)
     assert_same_report(res.report, report(original, prob), tol=1e-5)
     assert f["ok_share_after_warmup"] == 1.0 and f["vehicle_answers_after_warmup"] > 0
+    # the after-change windows come from the ground truth too (the original data's), reported apart
+    from driving_intention.evaluation import after_change_report
+    from driving_intention.samples import build_after_change
+    ac = build_after_change(scenes, model.feature_set)
+    assert len(ac) > 0 and np.array_equal(res.after_change.t_end, ac.t_end)
+    assert np.array_equal(res.after_change.change, ac.change) and np.array_equal(res.after_change.vehicle, ac.vehicle)
+    np.testing.assert_allclose(res.after_change_prob, predict(model, ac), rtol=0, atol=1e-5)
+    want = after_change_report(ac, predict(model, ac), original.y, prob)
+    assert res.report["after_change"]["opposite"] == want["opposite"] and res.report["after_change"]["n"] == want["n"]
 
     b15 = tmp_path / "b15"
     write_bag(scenes, b15, feed=Feed(rate=15.0, jitter_ms=15, drop=0.1, latency_jitter_ms=30, seed=2))

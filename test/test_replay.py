@@ -66,6 +66,19 @@ def test_replay_of_commonroad_scenes_equals_offline_evaluate(commonroad_dir, tmp
     np.testing.assert_allclose(res.prob, prob, rtol=0, atol=1e-6)
     assert_same_report(res.report, report(samples, prob))
     assert res.report["n_samples"] == len(samples) and res.report["replay"]["samples_scored"] == len(samples)
+    # the windows just after a lane change: rebuilt from the bag's scenes, scored by the same answer rule,
+    # reported apart exactly as evaluate reports them
+    from driving_intention.evaluation import after_change_report
+    from driving_intention.samples import build_after_change
+    s = model.meta.get("settings", {})
+    ac = build_after_change(scenes, model.feature_set, RegionParams(**(s.get("region") or {})), s.get("smooth_s", 0.5))
+    assert len(ac) > 0 and len(res.after_change) == len(ac)
+    assert np.array_equal(res.after_change.t_end, ac.t_end) and np.array_equal(res.after_change.after_k, ac.after_k)
+    np.testing.assert_allclose(res.after_change_prob, predict(model, ac), rtol=0, atol=1e-6)
+    want = after_change_report(ac, predict(model, ac), samples.y, prob)
+    got = res.report["after_change"]
+    assert got["n"] == want["n"] and got["opposite"] == want["opposite"] and got["same"] == want["same"]
+    assert got["n_unscored"] == got["n_without_answer"] == 0 and f["after_change_scored"] == len(ac)
 
 
 def _odometry_bag(tmp_path, base_s):

@@ -575,22 +575,26 @@ def _natural(s: str):
     return (0, int(s), "") if s.isdigit() else (1, 0, s)
 
 
-def ground_truth_samples(gt: dict | None):
+def ground_truth_samples(gt: dict | None, key: str = "samples"):
     """The original data's samples listed in a feed bag's ground truth (``samples``), as a SampleSet
     without windows (X of shape (n, 0, 0): what scoring needs, not what a model needs), and their window
-    ends in bag stamps [ns]; None when the ground truth lists none (exact bags: samples are rebuilt)."""
-    from ..samples import SampleSet
+    ends in bag stamps [ns]; None when the ground truth lists none (exact bags: samples are rebuilt).
+    ``key="after_change"``: the after-change windows, as an AfterChangeSet (None in bags written before
+    they were listed)."""
+    from ..samples import AfterChangeSet, SampleSet
 
-    if not gt or not isinstance(gt.get("samples"), dict):
+    if not gt or not isinstance(gt.get(key), dict):
         return None
-    g = gt["samples"]
+    g = gt[key]
     cols = list(g.get("columns", []))
     rows = g.get("rows", [])
+    names = ["scene", "group", "vehicle", "t_end", "stamp_ns", "label", "h", "lane_id", "has_left", "has_right"]
+    if key == "after_change":
+        names += ["after_k", "change"]
     try:
-        col = {c: [r[cols.index(c)] for r in rows] for c in
-               ("scene", "group", "vehicle", "t_end", "stamp_ns", "label", "h", "lane_id", "has_left", "has_right")}
+        col = {c: [r[cols.index(c)] for r in rows] for c in names}
     except (ValueError, IndexError, TypeError) as exc:
-        raise BagError(f"the ground truth's samples are malformed ({exc})") from None
+        raise BagError(f"the ground truth's {key} are malformed ({exc})") from None
     n = len(rows)
     obj = lambda k: np.array(col[k], dtype=object)  # noqa: E731
     s = SampleSet(np.zeros((n, 0, 0)), np.array(col["label"], dtype=np.int64),
@@ -598,5 +602,8 @@ def ground_truth_samples(gt: dict | None):
                   obj("group"), obj("scene"), obj("vehicle"), np.array(col["t_end"], dtype=np.float64),
                   obj("lane_id"), np.array(col["has_left"], dtype=bool), np.array(col["has_right"], dtype=bool),
                   "labels-only", ())
-    s.meta = {"source": "ground truth samples", "smooth_s": g.get("smooth_s")}
+    s.meta = {"source": f"ground truth {key}", "smooth_s": g.get("smooth_s")}
+    if key == "after_change":
+        s = AfterChangeSet(**{f: getattr(s, f) for f in s.__dataclass_fields__},
+                           after_k=np.array(col["after_k"], dtype=np.int64), change=np.array(col["change"], dtype=np.int64))
     return s, np.array(col["stamp_ns"], dtype=np.int64)

@@ -51,7 +51,9 @@ not the data's exact 10 Hz, so the input messages can be re-timed, all randomnes
 
 A re-timed bag's ground truth adds ``feed`` (the settings) and ``samples``: the EVALUATION.md samples
 of the ORIGINAL scenes (scene, group, vehicle, window end t_end and in bag stamps, label, h, lane,
-has_left / has_right), identical for every feed of the same data, which replay.py scores; its scenes'
+has_left / has_right), identical for every feed of the same data, which replay.py scores, and
+``after_change``: the same for the windows just after a lane change (plus after_k and the change's
+direction; reported apart, EVALUATION.md); its scenes'
 ``observations`` / ``first_ns`` / ``last_ns`` describe what the bag holds (``original_*`` the data).
 Reading such a bag back (datasets/rosbag.py) gives the re-timed tracks.
 """
@@ -321,8 +323,9 @@ def _segment_frames(seg: Segment, fill_gap_s: float = FILL_GAP_S):
 
 
 def _events(scene: Scene, with_samples: bool = False):
-    """The scene's lane-change events (and, ``with_samples``, its EVALUATION.md samples, target.v1)."""
-    from ..samples import LABELS, label_series, scene_samples
+    """The scene's lane-change events (and, ``with_samples``, its EVALUATION.md samples and its
+    after-change windows, target.v1)."""
+    from ..samples import LABELS, label_series, scene_after_change, scene_samples
     from ..windows import scene_series
 
     rel = scene.lane_map.relation_matrix
@@ -336,7 +339,8 @@ def _events(scene: Scene, with_samples: bool = False):
                         "to_lane": scene.lane_map.lanes[e.to_lane].lane_id})
     if not with_samples:
         return out
-    return out, scene_samples(scene, "target.v1", series=series)
+    return out, scene_samples(scene, "target.v1", series=series), scene_after_change(scene, "target.v1",
+                                                                                     series=series)
 
 
 # ---------------------------------------------------------------------- feeds
@@ -466,6 +470,12 @@ def _sample_rows(sc: Scene, samples, off: int) -> list:
 
 GT_SAMPLE_COLUMNS = ("scene", "group", "vehicle", "t_end", "stamp_ns", "label", "h", "lane_id", "has_left",
                      "has_right")
+GT_AFTER_CHANGE_COLUMNS = GT_SAMPLE_COLUMNS + ("after_k", "change")
+
+
+def _after_change_rows(sc: Scene, ac, off: int) -> list:
+    """Ground-truth rows of a scene's after-change windows (GT_AFTER_CHANGE_COLUMNS)."""
+    return [row + [int(ac.after_k[i]), int(ac.change[i])] for i, row in enumerate(_sample_rows(sc, ac, off))]
 
 
 def _jsonable(o):
@@ -536,15 +546,16 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
         from ..progress import bar as tqdm
         it = tqdm(it, desc="lane-change events", unit="scene", leave=False)
     events_total = {"left": 0, "right": 0}
-    sample_rows = []
+    sample_rows, after_rows = [], []
     for k, seg, sc, off in it:
         tracks = [tr for tr in sc.tracks if len(tr)]
         method, exact_times = time_restore_method([tr.t for tr in tracks], sc.dt)
         if exact:
             ev = _events(sc)
         else:
-            ev, smp = _events(sc, with_samples=True)
+            ev, smp, acw = _events(sc, with_samples=True)
             sample_rows.extend(_sample_rows(sc, smp, off))
+            after_rows.extend(_after_change_rows(sc, acw, off))
         for e in ev:
             e["stamp_ns"] = off + stamp_ns(e["t_c"])
             events_total[e["direction"]] += 1
@@ -601,6 +612,10 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
             "rule": "samples.build_samples of the ORIGINAL scenes (EVALUATION.md; labels do not depend on the "
                     "feature set), stamp_ns = original window end + the scene's offset; replay scores these",
             "smooth_s": 0.5, "columns": list(GT_SAMPLE_COLUMNS), "rows": sample_rows}
+        gt["after_change"] = {
+            "rule": "samples.build_after_change of the ORIGINAL scenes (EVALUATION.md, windows just after a lane "
+                    "change: truth keep, never in the headline metrics); replay reports them apart",
+            "smooth_s": 0.5, "columns": list(GT_AFTER_CHANGE_COLUMNS), "rows": after_rows}
     gt_text = json.dumps(gt, separators=(",", ":"))
 
     writer = Writer(out, version=Writer.VERSION_LATEST, storage_plugin=plugins[storage])

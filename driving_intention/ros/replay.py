@@ -39,7 +39,10 @@
    ``replay``: messages published, answers received, answered vehicles, missing answers / vehicle
    answers (TrackedVehicleArray), ``samples_answered`` / ``samples_without_answer`` /
    ``samples_scored`` (never dropped silently), the share of vehicle answers with status OK after each
-   vehicle's `WARMUP_S` warm-up (``ok_share_after_warmup``), wall time and replay speed. The command
+   vehicle's `WARMUP_S` warm-up (``ok_share_after_warmup``), wall time and replay speed; and
+   ``after_change`` (`evaluation.after_change_report`, as ``evaluate`` reports it): the windows just after a
+   lane change (an exact bag's rebuilt from its scenes, a re-timed bag's listed in its ground truth), by the
+   same answer rule, never part of the metrics above (``--plots`` adds around_lane_change.png). The command
    exits 1 when an exact-feed bag leaves anything unanswered (re-timed bags: when the node answered
    nothing or the replay gave up).
 """
@@ -88,6 +91,8 @@ class ReplayResult:
     answered: np.ndarray            # (n,) bool
     facts: dict = field(default_factory=dict)
     answers: dict = field(default_factory=dict)   # (vehicle id, stamp ns) -> (status, (pL, pR, pK), reason)
+    after_change: object = None     # AfterChangeSet of the bag (None: its ground truth lists none)
+    after_change_prob: np.ndarray = None   # (m, 3); NaN rows without an OK answer
 
     @property
     def ok(self) -> bool:
@@ -125,10 +130,10 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
     ``lane_map`` (a LaneMap) replaces the bag's lane maps (foreign bags without any)."""
     from rosbags.highlevel import AnyReader
 
-    from ..evaluation import report
+    from ..evaluation import after_change_report, report
     from ..features import RegionParams
     from ..models import load_model
-    from ..samples import build_samples
+    from ..samples import build_samples_and_after_change
     from .launcher import Predictor, predictor_executable
 
     bag = Path(bag)
@@ -143,17 +148,24 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
     gt = contents.ground_truth or {}
     listed = ground_truth_samples(contents.ground_truth)
     notes = []
+    ac, ac_ns = None, np.zeros(0, dtype=np.int64)   # the after-change windows (reported apart)
     if listed is not None:                     # a re-timed bag: the ORIGINAL data's samples
         samples, sample_ns = listed
         source = "ground truth (original data)"
+        ac, ac_ns = ground_truth_samples(contents.ground_truth, "after_change") or (None, ac_ns)
+        if ac is None:
+            notes.append("the bag's ground truth lists no after-change windows (written before they were): "
+                         "no after_change report; rewrite the bag with `driving-intention bag`")
         if samples.meta.get("smooth_s") not in (None, settings.get("smooth_s", 0.5)):
             notes.append(f"the bag's samples were labelled with smooth_s {samples.meta['smooth_s']}, the model "
                          f"uses {settings.get('smooth_s', 0.5)}")
     elif contents.ground_truth is not None:    # an exact bag: rebuilt from its scenes, as evaluate does
-        samples = build_samples(contents.scenes, model.feature_set, region, settings.get("smooth_s", 0.5))
+        samples, ac = build_samples_and_after_change(contents.scenes, model.feature_set, region,
+                                                     settings.get("smooth_s", 0.5))
         offsets = contents.scene_offsets_ns()
         sample_ns = np.array([offsets[sc] + stamp_ns(t) for sc, t in zip(samples.scene, samples.t_end)],
                              dtype=np.int64)
+        ac_ns = np.array([offsets[sc] + stamp_ns(t) for sc, t in zip(ac.scene, ac.t_end)], dtype=np.int64)
         source = "rebuilt from the bag's scenes"
     else:                                       # someone else's tracker: answer statistics only
         samples, sample_ns = _empty_samples(), np.zeros(0, dtype=np.int64)
@@ -255,7 +267,14 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
         rep = report(samples.subset(sel), prob[sel], extra=extra)
     else:
         rep = {"horizons_s": [], **extra}
-    return ReplayResult(rep, samples, prob, answered, facts, by_key)
+    prob_ac = None
+    if ac is not None:     # the same answer rule; windows without an OK answer count as unscored
+        prob_ac, ok_ac, had_ac, _ = match_answers(ac.vehicle, ac_ns, by_key, by_vehicle, period_s, ac.scene)
+        rep["after_change"] = after_change_report(ac, prob_ac, samples.y[sel], prob[sel])
+        rep["after_change"]["n_without_answer"] = int((~had_ac).sum())
+        facts["after_change_windows"] = len(ac)
+        facts["after_change_scored"] = int(ok_ac.sum())
+    return ReplayResult(rep, samples, prob, answered, facts, by_key, ac, prob_ac)
 
 
 def match_answers(vehicles, sample_ns, by_key: dict, by_vehicle: dict, period_s: dict, scenes=None):
@@ -654,7 +673,7 @@ def _decode(answers: list):
 
 
 def cmd_replay(args) -> int:
-    from ..evaluation import format_table, plot_report, write_json
+    from ..evaluation import format_after_change, format_table, plot_after_change, plot_report, write_json
     from ..lanes import LaneMap
     from ..paths import default_model_path
 
@@ -698,10 +717,15 @@ def cmd_replay(args) -> int:
               f"answer {f['samples_without_answer']}, scored (status OK) {f['samples_scored']}")
     if rep.get("horizons_s"):
         print(format_table(rep))
+    if rep.get("after_change"):
+        print(format_after_change(rep["after_change"]))
     print(f"wrote {args.json}")
     if args.plots and rep.get("horizons_s"):
-        for p in plot_report(rep, args.plots, title=f"replay of {Path(args.bag).name} through the node ({rep['model']})"):
+        title = f"replay of {Path(args.bag).name} through the node ({rep['model']})"
+        for p in plot_report(rep, args.plots, title=title):
             print(f"wrote {p}")
+        if res.after_change is not None:
+            print(f"wrote {plot_after_change(res.samples, res.prob, res.after_change, res.after_change_prob, args.plots, title)}")
     if not res.ok:
         print(f"driving-intention replay: {f['missing_answers']} missing answers, {f['missing_vehicle_answers']} "
               f"missing vehicle answers, {f['missing_sample_predictions']} samples without a prediction "
