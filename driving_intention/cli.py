@@ -113,8 +113,8 @@ def cmd_train(a) -> int:
 
 
 def cmd_evaluate(a) -> int:
-    from .evaluation import (evaluate_model, format_after_change, format_table, plot_after_change, plot_report,
-                             write_json)
+    from .evaluation import (evaluate_model, format_after_change, format_second_change, format_table,
+                             plot_after_change, plot_report, write_json)
     from .models import load_model
 
     model = load_model(a.model)
@@ -127,6 +127,7 @@ def cmd_evaluate(a) -> int:
     write_json(rep, a.json)
     print(format_table(rep))
     print(format_after_change(rep["after_change"]))
+    print(format_second_change(rep["second_change"]))
     print(f"wrote {a.json}")
     if a.plots:
         title = f"{model.meta.get('name', model.kind)} on {', '.join(map(str, a.data))}"
@@ -142,8 +143,8 @@ def _region_of(model):
 
 
 def cmd_cv(a) -> int:
-    from .evaluation import (cross_validate, format_after_change, format_table, plot_after_change, plot_report,
-                             write_json)
+    from .evaluation import (cross_validate, format_after_change, format_second_change, format_table,
+                             plot_after_change, plot_report, write_json)
     from .models.train import train
 
     s = _settings(a.config, a.set)
@@ -161,6 +162,7 @@ def cmd_cv(a) -> int:
     write_json(rep, a.json)
     print(format_table(rep))
     print(format_after_change(rep["after_change"]))
+    print(format_second_change(rep["second_change"]))
     print(f"wrote {a.json}  ({rep['seconds']} s)")
     if a.plots:
         title = f"{s.label()}, {a.folds}-fold CV"

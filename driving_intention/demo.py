@@ -6,9 +6,10 @@
    with the bundled *portable* model (config/models/portable.npz: the default predictor without the
    speed v, whose NGSIM levels do not carry over to SUMO's free-flowing traffic; README), and
    score every answer with EVALUATION.md;
-4. print a summary (vehicles, lane changes, messages, predictions, scores per prediction time) and
-   write plots: scores vs prediction time, confusion matrices, reliability diagram, and the
-   probabilities the node published for a few vehicles around their lane changes.
+4. print a summary (vehicles, lane changes, messages, predictions, scores per prediction time, and the
+   windows just after a lane change: how often the node calls a change back) and write plots: scores
+   vs prediction time, confusion matrices, reliability diagram, the probabilities the node published
+   for a few vehicles around their lane changes, and their mean over all changes (-3 ... +2 s).
 """
 from __future__ import annotations
 
@@ -26,7 +27,8 @@ def _say(text: str) -> None:
 
 def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | None = None) -> int:
     from .datasets.rosbag import NS
-    from .evaluation import format_table, plot_report, write_json
+    from .evaluation import (format_after_change, format_second_change, format_table, plot_after_change,
+                             plot_report, write_json)
     from .paths import portable_model_path
     from .ros.bag import write_bag
     from .ros.replay import replay_bag
@@ -67,6 +69,9 @@ def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | 
     write_json(rep, out / "replay.json")
     plots = plot_report(rep, out / "plots", title=f"{model_path.stem} model on simulated traffic ({minutes:g} min, seed {seed})")
     plots.append(plot_timelines(res, scene, events, out / "plots" / "timelines.png", NS))
+    if res.after_change is not None:
+        plots.append(plot_after_change(res.samples, res.prob, res.after_change, res.after_change_prob, out / "plots",
+                                       f"{model_path.stem} model, demo traffic through the node"))
     mp = f["messages_published"]
     print()
     print("=" * 78)
@@ -85,6 +90,11 @@ def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | 
           f"{f['replay_speed_x']:.1f}x real time")
     print()
     print(format_table(rep))
+    if rep.get("after_change"):
+        print()
+        print(format_after_change(rep["after_change"]))
+    if rep.get("second_change"):
+        print(format_second_change(rep["second_change"]))
     print()
     for p in plots:
         print(f"plot: {p}")
@@ -93,6 +103,7 @@ def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | 
     summary = {"minutes": minutes, "seed": seed, "vehicles": len(scene.tracks), "lane_changes": len(events),
                "left": n_left, "right": len(events) - n_left, "replay": f, "macro_f1": rep["macro_f1"],
                "accuracy": rep["accuracy"], "balanced_accuracy": rep["balanced_accuracy"],
+               "after_change": rep.get("after_change"), "second_change": rep.get("second_change"),
                "seconds": round(time.time() - t0, 1)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     return 0 if res.ok else 1

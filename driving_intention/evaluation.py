@@ -16,6 +16,13 @@ predicted in the ``same`` direction and their count ``n``, per direction of the 
 samples predicted as a change. In a CV report the shares are {"mean", "std"} over folds (each fold's
 model on its own held-out after-change windows, fold_of(group)), the counts summed, and
 ``after_change["pooled"]`` holds the figures of all out-of-fold predictions together.
+
+``second_change`` (evaluate and cv, when the samples know ``since_change_s``): the lane-change
+samples of a vehicle that changed lanes at most SECOND_CHANGE_GAP_S before this change (t_c - the
+previous t_c; an overtaking manoeuvre's change back, what training after-change windows as keep must
+not suppress), against all other lane-change samples: per horizon the count and the share called in
+the right direction (recall), and pooled over horizons; in a CV report from the out-of-fold
+predictions.
 """
 from __future__ import annotations
 
@@ -28,6 +35,7 @@ import numpy as np
 from .samples import AFTER_STEPS, HORIZONS_S, KEEP, LABELS, LEFT, RIGHT, STEP_S, SampleSet, fold_of
 
 METRIC_KEYS = ("accuracy", "macro_f1", "balanced_accuracy", "brier", "ece")
+SECOND_CHANGE_GAP_S = 10.0      # a lane change at most this long after the vehicle's previous one
 
 
 def confusion(y: np.ndarray, pred: np.ndarray) -> np.ndarray:
@@ -139,7 +147,45 @@ def evaluate_model(model, samples: SampleSet, data_desc=None, after_change=None,
         rep["after_change"] = after_change_report(after_change, pa, samples.y, prob)
         if prob_out is not None:
             prob_out["after_change_prob"] = pa
+    if samples.since_change_s is not None:
+        rep["second_change"] = second_change_report(samples, prob)
     return rep
+
+
+def second_change_report(samples: SampleSet, prob: np.ndarray, max_gap_s: float = SECOND_CHANGE_GAP_S) -> dict:
+    """Recall of the lane-change samples that follow another change of the same vehicle within
+    ``max_gap_s`` (``second``) and of the others (``other``), per horizon and pooled (module docstring)."""
+    prob = np.asarray(prob, dtype=np.float64)
+    ok = np.all(np.isfinite(prob), axis=1)
+    pred = prob.argmax(axis=1)
+    lc = (samples.y != KEEP) & ok
+    gap = samples.since_change_s + samples.h            # t_c - previous t_c (NaN: none)
+    second = lc & (gap <= max_gap_s + 1e-9)
+    other = lc & ~(gap <= max_gap_s + 1e-9)
+    out = {"max_gap_s": max_gap_s, "horizons_s": list(HORIZONS_S)}
+    for name, sel in (("second", second), ("other", other)):
+        d = {"n": [], "recall": []}
+        for h in HORIZONS_S:
+            m = sel & np.isclose(samples.h, h)
+            d["n"].append(int(m.sum()))
+            d["recall"].append(float(np.mean(pred[m] == samples.y[m])) if m.any() else None)
+        d["pooled"] = {"n": int(sel.sum()),
+                       "recall": float(np.mean(pred[sel] == samples.y[sel])) if sel.any() else None}
+        out[name] = d
+    return out
+
+
+def format_second_change(sc: dict) -> str:
+    hs = sc["horizons_s"]
+    lines = [f"lane changes at most {sc['max_gap_s']:g} s after the vehicle's previous one (overtaking), recall",
+             "h [s]          " + " ".join(f"{h:>7.1f}" for h in hs) + f"{'pooled':>9}"]
+    for key, lab in (("second", "second change"), ("other", "other changes")):
+        d = sc[key]
+        cells = " ".join("      -" if v is None else f"{v:>7.3f}" for v in d["recall"])
+        pv = d["pooled"]["recall"]
+        lines.append(f"{lab:<15}{cells}{'-' if pv is None else f'{pv:.3f}':>9}")
+        lines.append(f"{'  n':<15}" + " ".join(f"{n:>7}" for n in d["n"]) + f"{d['pooled']['n']:>9}")
+    return "\n".join(lines)
 
 
 def _shares(pred: np.ndarray, change: np.ndarray) -> dict:
@@ -261,6 +307,8 @@ def cross_validate(samples: SampleSet, fit, folds: int = 5, progress: bool = Fal
                         for i in range(len(HORIZONS_S))]
     out["pooled"] = report(samples, oof)
     out["folds"] = fold_reports
+    if samples.since_change_s is not None:
+        out["second_change"] = second_change_report(samples, oof)
     if after_change is not None:
         ac_out = _fold_stats(ac_reps)
         ac_out["pooled"] = after_change_report(after_change, oof_ac, samples.y, oof)

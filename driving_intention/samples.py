@@ -60,6 +60,10 @@ class SampleSet:
     feature_set: str
     columns: tuple = ()
     meta: dict = field(default_factory=dict)
+    # time from the vehicle's previous lane change to the window's end [s] (NaN: none before it; for a
+    # lane-change sample the change it is labelled with does not count): the double changes of an
+    # overtaking manoeuvre (evaluation.second_change_report). None where not known (ground-truth lists)
+    since_change_s: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.y.size)
@@ -68,7 +72,8 @@ class SampleSet:
         m = np.asarray(mask)
         return SampleSet(self.X[m], self.y[m], self.h[m], self.group[m], self.scene[m], self.vehicle[m],
                          self.t_end[m], self.lane_id[m], self.has_left[m], self.has_right[m],
-                         self.feature_set, self.columns, dict(self.meta))
+                         self.feature_set, self.columns, dict(self.meta),
+                         None if self.since_change_s is None else self.since_change_s[m])
 
     def at_horizon(self, h: float) -> "SampleSet":
         """Lane-change samples of prediction time h plus all keep samples."""
@@ -89,9 +94,10 @@ class SampleSet:
             raise ValueError("no sample sets to concatenate")
         f = sets[0]
         cat = lambda name: np.concatenate([getattr(s, name) for s in sets])  # noqa: E731
+        known = all(s.since_change_s is not None for s in sets)
         return SampleSet(cat("X"), cat("y"), cat("h"), cat("group"), cat("scene"), cat("vehicle"),
                          cat("t_end"), cat("lane_id"), cat("has_left"), cat("has_right"),
-                         f.feature_set, f.columns, dict(f.meta))
+                         f.feature_set, f.columns, dict(f.meta), cat("since_change_s") if known else None)
 
 
 def fold_of(group: str, k: int) -> int:
@@ -188,6 +194,14 @@ def _window_fields(s: VehicleSeries, e: int, lm, X, t_end, lane_id, hl, hr, veh,
     veh.append(s.vehicle_id)
 
 
+def since_change(t_c: np.ndarray, t_end: float, h: float) -> float:
+    """Time from the latest lane change before a sample to its window end (``t_c`` the vehicle's
+    change times, sorted); a lane-change sample (h finite) does not count its own change."""
+    own = t_end + h if np.isfinite(h) else np.inf
+    before = t_c[(t_c <= t_end + 1e-9) & (t_c < own - 1e-9)]
+    return float(t_end - before[-1]) if before.size else float("nan")
+
+
 def scene_samples(scene: Scene, feature_set: str, params: RegionParams = RegionParams(),
                   smooth_s: float = SMOOTH_S, series: list[VehicleSeries] | None = None) -> SampleSet:
     fs = resolve_feature_set(feature_set)
@@ -195,21 +209,23 @@ def scene_samples(scene: Scene, feature_set: str, params: RegionParams = RegionP
     if series is None:
         series = scene_series(scene, fs, params, smooth_s=smooth_s)
     rel = scene.lane_map.relation_matrix
-    X, y, h, t_end, lane_id, hl, hr, veh = [], [], [], [], [], [], [], []
+    X, y, h, t_end, lane_id, hl, hr, veh, since = [], [], [], [], [], [], [], [], []
     T = WINDOW_STEPS
     for s in series:
-        _, lc, keep = label_series(s, rel)
+        events, lc, keep = label_series(s, rel)
+        t_c = np.array(sorted(ev.t_c for ev in events), dtype=np.float64)
         items = [(e, lab, hh) for e, lab, hh in lc] + [(e, KEEP, np.nan) for e in keep]
         for e, lab, hh in items:
             _window_fields(s, e, scene.lane_map, X, t_end, lane_id, hl, hr, veh)
             y.append(lab); h.append(hh)
+            since.append(since_change(t_c, t_end[-1], hh))
     n = len(y)
     F = len(cols)
     return SampleSet(
         np.array(X, dtype=np.float64).reshape(n, T, F), np.array(y, dtype=np.int64), np.array(h, dtype=np.float64),
         np.array([scene.group] * n, dtype=object), np.array([scene.scene_id] * n, dtype=object),
         np.array(veh, dtype=object), np.array(t_end), np.array(lane_id, dtype=object),
-        np.array(hl, dtype=bool), np.array(hr, dtype=bool), fs, cols)
+        np.array(hl, dtype=bool), np.array(hr, dtype=bool), fs, cols, since_change_s=np.array(since, dtype=np.float64))
 
 
 def build_samples(scenes: list[Scene], feature_set: str, params: RegionParams = RegionParams(),
@@ -307,6 +323,7 @@ def scene_after_change(scene: Scene, feature_set: str, params: RegionParams = Re
         np.full(n, np.nan), np.array([scene.group] * n, dtype=object), np.array([scene.scene_id] * n, dtype=object),
         np.array(veh, dtype=object), np.array(t_end, dtype=np.float64), np.array(lane_id, dtype=object),
         np.array(hl, dtype=bool), np.array(hr, dtype=bool), fs, cols, {"after_change": True},
+        since_change_s=np.array(ak, dtype=np.float64) * STEP_S,
         after_k=np.array(ak, dtype=np.int64), change=np.array(ch, dtype=np.int64))
 
 

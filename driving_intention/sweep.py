@@ -65,11 +65,12 @@ def _ablation() -> list[dict]:
         _hmm("4 + evidence of the last 1.5 s and last step", **{**logistic, "suffix_steps": d["suffix_steps"]}),
         _hmm("5 + one HMM per prediction-time band", **{**logistic, "suffix_steps": d["suffix_steps"],
                                                         "bands": d["bands"], "min_band_windows": d["min_band_windows"]}),
-        _hmm("6 + topology mask (= portable)", **{**logistic, "suffix_steps": d["suffix_steps"], "bands": d["bands"],
-                                                  "min_band_windows": d["min_band_windows"], "topology_mask": True}),
-        _hmm("7 + the decision reads the speed v", **{**d, "decision_mlp": 0}),
-        _hmm("8 + three MLP members in the decision (= default)", **d),
-        _hmm("9 default with v in the HMMs too", **{**d, "columns": None}),
+        _hmm("6 + topology mask", **{**logistic, "suffix_steps": d["suffix_steps"], "bands": d["bands"],
+                                     "min_band_windows": d["min_band_windows"], "topology_mask": True}),
+        _hmm("7 + the decision reads the speed v", **{**d, "decision_mlp": 0, "after_change_keep": False}),
+        _hmm("8 + three MLP members in the decision", **{**d, "after_change_keep": False}),
+        _hmm("9 + after-change windows trained as keep (= default)", **d),
+        _hmm("10 default with v in the HMMs too", **{**d, "columns": None}),
     ]
 
 

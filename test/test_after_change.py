@@ -192,6 +192,10 @@ def test_cli_evaluate_and_cv_report_after_change(commonroad_dir, tmp_path):
     assert set(a["opposite"]) == {"mean", "std"} and len(a["folds"]) == 2
     assert sum(a["n"]) == a["pooled"]["pooled"]["n"] == sum(f["pooled"]["n"] for f in a["folds"])
     assert (tmp_path / "cvplots" / "around_lane_change.png").stat().st_size > 1000
+    # and the changes that follow another change of the same vehicle, from the out-of-fold predictions
+    sc = cv["second_change"]
+    assert sc["second"]["pooled"]["n"] + sc["other"]["pooled"]["n"] == sum(sum(cv["n"][k]) for k in ("left", "right"))
+    assert "second_change" in rep and "second change" in r.stdout
 
 
 def test_after_change_keep_adds_only_the_training_groups_windows_as_keep():
@@ -210,3 +214,53 @@ def test_after_change_keep_adds_only_the_training_groups_windows_as_keep():
     assert added == int(np.sum(ac.group == "s")) > 0
     assert np.all(out.y[len(train):] == KEEP) and set(out.group[len(train):]) == {"s"}
     assert np.all(np.isnan(out.h[len(train):]))
+
+
+# ---------------------------------------------------------------------- changes in a row (overtaking)
+def test_since_change_counts_the_previous_change_not_the_own():
+    """Left at t_c1, back right at t_c2 = t_c1 + ~8 s: the right change's samples know the left one
+    (since_change_s = t_end - t_c1); the left change's samples and the first keep windows know none."""
+    f = lambda t: ramp(10, 13, CENTRE[1], CENTRE[0])(t) if t < 19.5 else \
+        ramp(19.5, 22.5, CENTRE[0], CENTRE[1])(t)                                   # noqa: E731
+    sc = scene(track("a", 0, 45, f))
+    ser = scene_series(sc, "target")[0]
+    events, _, _ = label_series(ser, sc.lane_map.relation_matrix)
+    t1, t2 = events[0].t_c, events[1].t_c
+    s = build_samples([sc], "target")
+    assert s.since_change_s is not None and s.since_change_s.shape == (len(s),)
+    first = (s.y == LEFT)
+    second = (s.y == RIGHT)
+    assert first.any() and second.any()
+    assert np.all(np.isnan(s.since_change_s[first]))                        # nothing before the first
+    np.testing.assert_allclose(s.since_change_s[second], s.t_end[second] - t1)
+    np.testing.assert_allclose(s.since_change_s[second] + s.h[second], t2 - t1)  # the gap between the two
+    keep = s.y == KEEP
+    early, late = keep & (s.t_end < t1), keep & (s.t_end >= t2)
+    assert np.all(np.isnan(s.since_change_s[early])) and early.any()
+    np.testing.assert_allclose(s.since_change_s[late], s.t_end[late] - t2)
+    # kept through subset / concat; the after-change windows know their k
+    sub = type(s).concat([s.subset(second), s.subset(first)])
+    assert np.array_equal(sub.since_change_s, np.r_[s.since_change_s[second], s.since_change_s[first]],
+                          equal_nan=True)
+    ac = build_after_change([sc], "target")
+    np.testing.assert_allclose(ac.since_change_s, ac.after_k * 0.5)
+
+
+def test_second_change_report_counts_and_recall():
+    from driving_intention.evaluation import format_second_change, second_change_report
+    s = synthetic_samples(n_per_class=20, seed=1)
+    s.h = np.where(s.y == KEEP, np.nan, 1.0)
+    s.since_change_s = np.full(len(s), np.nan)
+    lc = np.flatnonzero(s.y != KEEP)
+    s.since_change_s[lc[:10]] = 5.0          # gap 6 s: second changes
+    s.since_change_s[lc[10:12]] = 9.5        # gap 10.5 s: not
+    prob = np.tile([0.0, 0.0, 1.0], (len(s), 1))
+    right = lc[:4]                            # 4 of the 10 second changes called right
+    prob[right] = np.eye(3)[s.y[right]]
+    prob[lc[10:]] = np.eye(3)[s.y[lc[10:]]]   # every other change called right
+    r = second_change_report(s, prob)
+    i = r["horizons_s"].index(1.0)
+    assert r["second"]["n"][i] == 10 and r["second"]["recall"][i] == pytest.approx(0.4)
+    assert r["other"]["n"][i] == lc.size - 10 and r["other"]["recall"][i] == pytest.approx(1.0)
+    assert r["second"]["pooled"] == {"n": 10, "recall": pytest.approx(0.4)} and r["second"]["n"][0] == 0
+    assert "second change" in format_second_change(r)

@@ -79,6 +79,8 @@ def test_replay_of_commonroad_scenes_equals_offline_evaluate(commonroad_dir, tmp
     got = res.report["after_change"]
     assert got["n"] == want["n"] and got["opposite"] == want["opposite"] and got["same"] == want["same"]
     assert got["n_unscored"] == got["n_without_answer"] == 0 and f["after_change_scored"] == len(ac)
+    from driving_intention.evaluation import second_change_report
+    assert res.report["second_change"] == second_change_report(samples, prob)
 
 
 def _odometry_bag(tmp_path, base_s):

@@ -24,5 +24,7 @@ decision_mlp_hidden: 64
 decision_mlp_alpha: 0.1
 lc_weight: 1.0
 topology_mask: true
+after_change_keep: true         # the windows just after a lane change are trained as keep: without them
+                                # the models call a change back right after a change (issue 14, README)
 priors: empirical
 seed: 0

@@ -18,5 +18,7 @@ suffix_steps: [9, 3, 1]         # evidence of the whole window, its last 1.5 s a
 decision_C: auto                # chosen by grouped inner cross-validation
 lc_weight: 1.0
 topology_mask: true
+after_change_keep: true         # the windows just after a lane change are trained as keep: without them
+                                # the models call a change back right after a change (issue 14, README)
 priors: empirical
 seed: 0

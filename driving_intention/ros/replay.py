@@ -130,7 +130,7 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
     ``lane_map`` (a LaneMap) replaces the bag's lane maps (foreign bags without any)."""
     from rosbags.highlevel import AnyReader
 
-    from ..evaluation import after_change_report, report
+    from ..evaluation import after_change_report, report, second_change_report
     from ..features import RegionParams
     from ..models import load_model
     from ..samples import build_samples_and_after_change
@@ -267,6 +267,8 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
         rep = report(samples.subset(sel), prob[sel], extra=extra)
     else:
         rep = {"horizons_s": [], **extra}
+    if samples.since_change_s is not None and sel.any():     # rebuilt samples know the previous change
+        rep["second_change"] = second_change_report(samples, prob)
     prob_ac = None
     if ac is not None:     # the same answer rule; windows without an OK answer count as unscored
         prob_ac, ok_ac, had_ac, _ = match_answers(ac.vehicle, ac_ns, by_key, by_vehicle, period_s, ac.scene)
@@ -673,7 +675,8 @@ def _decode(answers: list):
 
 
 def cmd_replay(args) -> int:
-    from ..evaluation import format_after_change, format_table, plot_after_change, plot_report, write_json
+    from ..evaluation import (format_after_change, format_second_change, format_table, plot_after_change,
+                              plot_report, write_json)
     from ..lanes import LaneMap
     from ..paths import default_model_path
 
@@ -719,6 +722,8 @@ def cmd_replay(args) -> int:
         print(format_table(rep))
     if rep.get("after_change"):
         print(format_after_change(rep["after_change"]))
+    if rep.get("second_change"):
+        print(format_second_change(rep["second_change"]))
     print(f"wrote {args.json}")
     if args.plots and rep.get("horizons_s"):
         title = f"replay of {Path(args.bag).name} through the node ({rep['model']})"
