@@ -65,3 +65,9 @@
     marker_period_s: 0.5
     # one DiagnosticArray per this much stamp time [s]
     diagnostics_period_s: 1.0
+    # the share of answered vehicles whose input lies outside the model's training ranges is counted over this much stamp time [s]
+    ood_window_s: 10.0
+    # a feature outside its training range for at least this share of the answers: a warning (once per feature and side) and diagnostics level WARN
+    ood_warn_share: 0.2
+    # ... once that window holds at least this many vehicle answers
+    ood_min_answers: 50

@@ -5,6 +5,7 @@
     driving-intention cv       --data DIR --config FILE [--folds 5] --json OUT.json [--plots DIR]
     driving-intention sweep    --out DIR [--only NAME ...]          (the paper's experiments, cached)
     driving-intention inspect  MODEL.npz
+    driving-intention fit-check --data DIR [--model MODEL.npz] [--json OUT.json]   (input vs training ranges)
     driving-intention lanemap  (--ngsim-12ft | --commonroad FILE.xml) --out FILE.yaml
     driving-intention bag      --data DIR --out BAG [--storage mcap|sqlite3] [--lane-map FILE]
                                [--rate HZ] [--jitter-ms J] [--drop P] [--latency-jitter-ms L] [--seed S]
@@ -235,6 +236,13 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("inspect", help="print a model file's header and settings")
     i.add_argument("model", type=Path)
     i.set_defaults(func=cmd_inspect)
+
+    fc = sub.add_parser("fit-check", help="does a road fit a model? the share of its vehicles whose input lies "
+                                          "outside the model's training ranges")
+    fc.add_argument("--data", type=Path, action="append", required=True)
+    fc.add_argument("--model", type=Path, default=None, help="default: config/models/default.npz")
+    fc.add_argument("--json", type=Path, default=None)
+    fc.set_defaults(func=_delegate("driving_intention.fit_check", "cmd_fit_check"))
 
     lm = sub.add_parser("lanemap", help="write a lane map YAML")
     g = lm.add_mutually_exclusive_group(required=True)

@@ -276,3 +276,37 @@ def test_readme_parameter_table_is_the_declared_parameters():
     assert set(rows) == set(PARAMETERS)
     for name, (default, desc) in PARAMETERS.items():
         assert rows[name] == (json.dumps(default), desc), name
+
+
+@pytest.mark.parametrize("speed,expect", [(12.0, False), (36.0, True)])
+def test_diagnostics_and_a_warning_when_the_input_leaves_the_training_ranges(ros, speed, expect):
+    """The default model (trained on congested US-101) on traffic at 36 m/s: the diagnostics report the
+    share of answers with v above its training range, level WARN, and one warning names v; at 12 m/s
+    nothing is out of range."""
+    from driving_intention.ros.convert import make_tracked_array
+    t = topics()
+    vehicles = {f"v{i}": (0, 14, 25.0 * i, 2 + i % 3, speed) for i in range(8)}
+    with Predictor({**t, "input_qos": "reliable", "ood_window_s": 5.0}) as node:
+        node.wait_ready()
+        assert "model inputs: trained on ngsim_us101_vehicles, ngsim_us101_commonroad" in node.log()
+        c = Client(t)
+        c.wait_matched()
+        stamps = np.round(np.arange(0, 14.01, 0.1), 1)
+        for s in stamps:
+            c.publish(make_tracked_array(BASE + s, "map", *arrays_for(vehicles, s)), spin=0.004)
+        assert len(c.wait_answers(len(stamps))) == len(stamps), node.log()[-2000:]
+        c.spin(1.0)
+        last = dict((kv.key, kv.value) for kv in c.diags[-1].status[0].values)
+        level = c.diags[-1].status[0].level
+        level = level if isinstance(level, int) else ord(level)      # a byte field
+        assert int(last["inputs_outside_training_answers"]) >= 50
+        share_v = float(last["outside_training: v"])
+        if expect:
+            assert share_v == 1.0 and float(last["inputs_outside_training_share"]) == 1.0
+            assert level == 1 and "v above" in c.diags[-1].status[0].message
+            lines = [ln for ln in node.log().splitlines() if "training range" in ln]
+            assert len(lines) == 1 and "v above the model's training range" in lines[0] and "WARN" in lines[0]
+        else:
+            assert share_v == 0.0 and float(last["inputs_outside_training_share"]) < 0.2 and level == 0
+            assert "training range" not in node.log()
+        c.close()

@@ -47,6 +47,7 @@ import numpy as np
 from ..features import RegionParams, columns as feature_columns, resolve_feature_set
 from ..samples import HORIZONS_S, KEEP, LABELS, SampleSet
 from . import continuous, discrete
+from .input_ranges import read_columns, training_ranges
 from .model import IntentionModel, ModelError
 
 
@@ -444,6 +445,8 @@ def train(samples: SampleSet, settings: TrainSettings, progress: bool = False, d
             "seconds": round(time.time() - t0, 2),
             "hmmlearn": hmmlearn.__version__, "scikit-learn": sklearn.__version__,
         },
+        # what the training inputs covered: the node warns when live input leaves it
+        "input_ranges": training_ranges(samples.X, s.feature_set, read_columns(model), data_desc),
     }
     return model.validate()
 

@@ -39,6 +39,10 @@ class OnlineConfig:
     max_forward_jump_s: float = 30.0
     confirm_jump_messages: int = 3
     region: dict = field(default_factory=dict)
+    # is the input like the training data? (online/input_monitor.py)
+    ood_window_s: float = 10.0       # stamp time over which the out-of-range shares are counted
+    ood_warn_share: float = 0.2      # a column outside its training range for this share of answers: warning
+    ood_min_answers: int = 50        # ... once the window holds at least this many vehicle answers
 
     @property
     def grid_per_step(self) -> int:
@@ -65,7 +69,13 @@ class OnlineConfig:
         need(self.reorder_allowance_s < self.reset_backward_s,
              f"reorder_allowance_s ({self.reorder_allowance_s}) must be below reset_backward_s "
              f"({self.reset_backward_s}): older stamps are a jump of the clock")
-        for k in ("window_steps", "min_covered_steps", "max_vehicles", "confirm_jump_messages", "history_len"):
+        need(isinstance(self.ood_window_s, (int, float)) and not isinstance(self.ood_window_s, bool)
+             and math.isfinite(self.ood_window_s) and self.ood_window_s > 0,
+             f"ood_window_s must be a positive number, got {self.ood_window_s!r}")
+        need(isinstance(self.ood_warn_share, (int, float)) and not isinstance(self.ood_warn_share, bool)
+             and 0 < self.ood_warn_share <= 1, f"ood_warn_share must be in (0, 1], got {self.ood_warn_share!r}")
+        for k in ("window_steps", "min_covered_steps", "max_vehicles", "confirm_jump_messages", "history_len",
+                  "ood_min_answers"):
             v = getattr(self, k)
             need(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{k} must be a positive integer, got {v!r}")
         need(self.history_len >= 8, f"history_len must be at least 8, got {self.history_len}")

@@ -24,7 +24,9 @@ A cycle at time t:
    each step is computed once (an extrapolated one again when new observations arrive);
 4. one forward pass scores all vehicles under all models (models/scorer.py) and the decision gives
    probabilities; a vehicle is answered STATUS_OK when at least ``min_covered_steps`` steps, the
-   newest among them, are covered.
+   newest among them, are covered;
+5. the newest rows of the answered vehicles go to the input monitor (online/input_monitor.py): the
+   share of answers whose input lies outside the model's training ranges, for the node's warning.
 
 Input checks (online/validation.py) come first: a message's stamp against the feed's clock, every
 vehicle's values; then order per vehicle: an observation newer than the vehicle's newest is
@@ -47,11 +49,13 @@ import numpy as np
 
 from ..features import RegionParams, Snapshot, columns, compute_rows
 from ..lanes import LaneMap
+from ..models.input_ranges import InputRanges
 from ..models.model import IntentionModel
 from ..models.scorer import Scorer
 from ..resample import TIME_EPS
 from .config import ConfigError, OnlineConfig  # noqa: F401 (re-exported)
 from .history import UNKNOWN, VehicleHistory
+from .input_monitor import InputMonitor
 from .validation import Batch, StampGate, vehicle_reasons
 
 # status codes (same values as driving_intention_msgs/VehicleIntention)
@@ -136,6 +140,8 @@ class OnlinePredictor:
         self.history = VehicleHistory(self.n_feat, self.scorer.C, self.scorer.Q, history_len=self.cfg.history_len,
                                       ring=span_k + 8)
         self.gate = StampGate(self.cfg)
+        self.monitor = InputMonitor(InputRanges.from_model(model), self.cfg.ood_window_s, self.cfg.ood_warn_share,
+                                    self.cfg.ood_min_answers)
         self.counters = Counter()
         self.rejections = Counter()
         self._notices = Counter()
@@ -234,6 +240,7 @@ class OnlinePredictor:
         """Forget every vehicle's history (after an internal error, the state is not trusted)."""
         self.history.reset()
         self.gate.reset()
+        self.monitor.reset()
         self._pending.clear()
         self.counters["restarts"] += 1
 
@@ -260,6 +267,7 @@ class OnlinePredictor:
         ok, reason, reset = self.gate.check(stamp)
         if reset:
             self.history.reset()
+            self.monitor.reset()
             self.counters["time_resets"] += 1
         return ok, reason
 
@@ -487,6 +495,7 @@ class OnlinePredictor:
             with np.errstate(invalid="ignore", divide="ignore"):
                 prob = prob / prob.sum(axis=1, keepdims=True)
         good = score & np.all(np.isfinite(prob), axis=1)
+        self.monitor.add(t, rows_w[good, -1, :])        # the newest rows of the answered vehicles
         status = np.where(cov[:, -1] & ~on_map, STATUS_OFF_MAP,
                           np.where(good, STATUS_OK, STATUS_INSUFFICIENT_HISTORY))
         best = self._intention(slots, prob, good)

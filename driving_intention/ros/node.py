@@ -87,6 +87,11 @@ PARAMETERS = {
     "publish_markers": (True, "publish the MarkerArray"),
     "marker_period_s": (0.5, "at most one MarkerArray per this much stamp time [s]"),
     "diagnostics_period_s": (1.0, "one DiagnosticArray per this much stamp time [s]"),
+    "ood_window_s": (10.0, "the share of answered vehicles whose input lies outside the model's training ranges "
+                           "is counted over this much stamp time [s]"),
+    "ood_warn_share": (0.2, "a feature outside its training range for at least this share of the answers: "
+                            "a warning (once per feature and side) and diagnostics level WARN"),
+    "ood_min_answers": (50, "... once that window holds at least this many vehicle answers"),
 }
 
 
@@ -196,7 +201,8 @@ class PredictorNode(Node):
                 reorder_allowance_s=float(p["reorder_allowance_s"]), grid_s=float(p["grid_s"]),
                 hysteresis=float(p["hysteresis"]),
                 log_prior=None if all(float(v) == 0.0 for v in lp) else [float(v) for v in lp],
-                max_vehicles=int(p["max_vehicles"]))
+                max_vehicles=int(p["max_vehicles"]), ood_window_s=float(p["ood_window_s"]),
+                ood_warn_share=float(p["ood_warn_share"]), ood_min_answers=int(p["ood_min_answers"]))
             self.predictor = OnlinePredictor(self.model, self.lane_map, cfg)
         except (ConfigError, TypeError, ValueError) as exc:
             raise StartupError(f"invalid parameter: {exc}") from None
@@ -262,6 +268,10 @@ class PredictorNode(Node):
             f"predictor ready: model {self.model_id} ({self.model.kind}, {self.model.feature_set}), lane map "
             f"{self.lane_map.name!r} ({len(self.lane_map.lanes)} lanes, frame {self.lane_map.frame_id!r}); "
             f"input {p['input_type']} on {self.sub.topic_name} ({p['input_qos']}), output on {self.pub.topic_name}")
+        mon = self.predictor.monitor
+        self.get_logger().info(f"model inputs: {mon.ranges.describe()}" if mon.active else
+                               "model inputs: the model file records no training ranges; out-of-range input "
+                               "cannot be reported (retrain it to record them)")
 
     # ------------------------------------------------------------------ input
     def _on_lane_map(self, msg: String) -> None:
@@ -468,12 +478,34 @@ class PredictorNode(Node):
         values["wrong_type_publishers"] = len(self._bad_types_now)
         for r, n in sorted(pr.rejections.items()):
             values[f"rejected: {r}"] = n
-        level = 1 if rejected or self._bad_types_now else 0
+        alerts = self._input_ranges(values)
+        level = 1 if rejected or self._bad_types_now or alerts else 0
         msg = f"{pr.tracked} vehicles tracked, {rejected} inputs rejected" if rejected else f"{pr.tracked} vehicles tracked"
         if self._bad_types_now:
             msg += f"; publisher(s) of the wrong type on {self.sub.topic_name}: {', '.join(self._bad_types_now)}"
+        if alerts:
+            msg += "; input outside the model's training range: " + ", ".join(
+                f"{a.column} {a.side} ({a.share:.0%})" for a in alerts)
         self.diag_pub.publish(convert.diagnostics(header, "driving_intention: predictor", self.get_name(), level,
                                                   msg, values))
+
+    def _input_ranges(self, values: dict) -> list:
+        """Diagnostics values of the input monitor; a warning once per feature and side that is out of the
+        training range for ood_warn_share of the recent answers. Returns the current alerts."""
+        mon = self.predictor.monitor
+        if not mon.active:
+            values["inputs_outside_training"] = "unknown (the model file records no input ranges)"
+            return []
+        sh = mon.shares()
+        values["inputs_outside_training_share"] = f"{sh['any']:.3f}"
+        values["inputs_outside_training_answers"] = sh["answers"]
+        for name in mon.ranges.names:
+            values[f"outside_training: {name}"] = f"{sh[name]:.3f}"
+        alerts = mon.alerts()
+        data = ", ".join(d.get("name", "?") for d in mon.ranges.data) or "the training data"
+        for a in alerts:
+            self._log_once(f"ood:{a.column}:{a.side}", a.text(mon.window_s, data), prefix="")
+        return alerts
 
     def _check_publisher_types(self) -> None:
         try:
