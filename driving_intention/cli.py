@@ -12,7 +12,8 @@
                                [--input-type tracked_vehicles|odometry]
     driving-intention replay   BAG --json OUT.json [--rate R | --fast] [--plots DIR] [--model MODEL.npz]
     driving-intention feeds    --data DIR [--feed NAME ...] [--folds 5] [--out-dir .cache/feeds] [--json OUT.json]
-    driving-intention simulate --out DIR [--minutes M] [--seed S]
+    driving-intention simulate --out DIR [--minutes M] [--seed S] [--lanes N --speed-kmh V --bend-m B --no-ramps --demand D]
+    driving-intention corpus   --out DIR [--roads 12] [--minutes 4] [--seed 100] [--jobs 2]
     driving-intention bench    --json OUT.json [--quick]
     driving-intention demo     [--out out/demo] [--minutes 3] [--seed 1]
 
@@ -152,11 +153,26 @@ def cmd_cv(a) -> int:
     samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True)
     _print_counts(samples)
     oof = {}
-    if s.after_change_keep:                       # the training folds' after-change windows as keep
+    extra = None
+    if getattr(a, "train_extra", None):           # training-only data: in every fold's training, never tested
+        import numpy as np
         from .samples import with_after_change_keep
-        fit = lambda tr: train(with_after_change_keep(tr, ac), s)   # noqa: E731
-    else:
-        fit = lambda tr: train(tr, s)                               # noqa: E731
+        ex, ex_desc, ex_ac = load_samples(a.train_extra, s.feature_set, s.region_params(), s.smooth_s,
+                                          after_change=True)
+        ex.group = np.array([f"extra:{g}" for g in ex.group], dtype=object)
+        ex_ac.group = np.array([f"extra:{g}" for g in ex_ac.group], dtype=object)
+        extra = with_after_change_keep(ex, ex_ac) if s.after_change_keep else ex
+        desc = desc + [dict(d, role="training only") for d in ex_desc]
+        print(f"training-only data: {len(extra)} windows added to every training fold")
+
+    def fit(tr):
+        if s.after_change_keep:                   # the training folds' after-change windows as keep
+            from .samples import with_after_change_keep
+            tr = with_after_change_keep(tr, ac)
+        if extra is not None:
+            from .samples import SampleSet
+            tr = SampleSet.concat([tr, extra])
+        return train(tr, s)
     rep = cross_validate(samples, fit, folds=a.folds, progress=True, label=s.label(),
                          after_change=ac, oof_out=oof)
     rep.update({"settings": s.to_dict(), "data": desc, "label": s.label()})
@@ -231,6 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--folds", type=int, default=5)
     c.add_argument("--json", required=True, type=Path)
     c.add_argument("--plots", type=Path)
+    c.add_argument("--train-extra", action="append", type=Path, default=[], metavar="DIR",
+                   help="data added to every training fold and never tested (e.g. a simulated corpus)")
     c.set_defaults(func=cmd_cv)
 
     i = sub.add_parser("inspect", help="print a model file's header and settings")
@@ -282,7 +300,21 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--out", required=True, type=Path)
     sm.add_argument("--minutes", type=float, default=5.0)
     sm.add_argument("--seed", type=int, default=1)
+    sm.add_argument("--lanes", type=int, default=3, help="main lanes (default 3)")
+    sm.add_argument("--speed-kmh", type=float, default=120.0, help="speed limit of the main lanes (default 120)")
+    sm.add_argument("--bend-m", type=float, default=18.0, help="lateral excursion of the bend, 0 = straight (18)")
+    sm.add_argument("--no-ramps", action="store_true", help="no on- / off-ramp")
+    sm.add_argument("--demand", type=float, default=1.0, help="x the base traffic demand (default 1)")
     sm.set_defaults(func=_delegate("driving_intention.simulate", "cmd_simulate"))
+
+    co = sub.add_parser("corpus", help="simulated traffic over varied roads (lanes, speed limits, bends, ramps, "
+                                       "demand), one SUMO run per road, in parallel")
+    co.add_argument("--out", type=Path, required=True)
+    co.add_argument("--roads", type=int, default=12)
+    co.add_argument("--minutes", type=float, default=4.0)
+    co.add_argument("--seed", type=int, default=100)
+    co.add_argument("--jobs", type=int, default=2)
+    co.set_defaults(func=_delegate("driving_intention.corpus", "cmd_corpus"))
 
     sw = sub.add_parser("sweep", help="the paper's experiments as curves over prediction time (cached)")
     sw.add_argument("--out", type=Path, default=Path("docs/results"))

@@ -359,7 +359,7 @@ def build_samples_and_after_change(scenes: list[Scene], feature_set: str, params
 def with_after_change_keep(samples: SampleSet, ac: AfterChangeSet) -> SampleSet:
     """Training windows plus the after-change windows of the same groups as keep windows (training
     setting ``after_change_keep``); the groups of a held-out fold stay out. The after-change windows
-    come last and ``meta["after_change_keep"]`` counts them (models.train.after_change_rows)."""
+    come last and ``meta["after_change_keep"]`` counts them."""
     groups = set(samples.group.tolist())
     sub = ac.subset(np.fromiter((g in groups for g in ac.group), dtype=bool, count=len(ac)))
     out = SampleSet.concat([samples, sub])

@@ -66,6 +66,53 @@ class SimulationError(RuntimeError):
     """SUMO could not build or run the scenario."""
 
 
+@dataclass(frozen=True)
+class Road:
+    """The scenario's road: main lanes, speed limit, the bend's lateral excursion, ramps, traffic demand.
+
+    The default is the demo's motorway (three lanes, 120 km/h, an 18 m bend, on- and off-ramp, the
+    base demand of `ROUTES`). ``demand`` scales the base demand, which is also scaled by lanes / 3 (the
+    same traffic density per lane); without ramps all of it is through traffic."""
+
+    lanes: int = 3
+    speed_kmh: float = 120.0
+    bend_m: float = 18.0
+    ramps: bool = True
+    demand: float = 1.0
+
+    def __post_init__(self):
+        if not (isinstance(self.lanes, int) and 1 <= self.lanes <= 6):
+            raise ValueError(f"lanes must be an integer in 1..6, got {self.lanes!r}")
+        if not (math.isfinite(self.speed_kmh) and 30 <= self.speed_kmh <= 200):
+            raise ValueError(f"speed_kmh must be in [30, 200], got {self.speed_kmh!r}")
+        if not (math.isfinite(self.bend_m) and 0 <= self.bend_m <= 100):
+            raise ValueError(f"bend_m must be in [0, 100], got {self.bend_m!r}")
+        if not (math.isfinite(self.demand) and 0 < self.demand <= 5):
+            raise ValueError(f"demand must be in (0, 5], got {self.demand!r}")
+
+    @property
+    def speed_mps(self) -> float:
+        return round(self.speed_kmh / 3.6, 2)
+
+    def routes(self) -> dict:
+        """route id -> (edges, vehicles per hour)."""
+        f = self.demand * self.lanes / 3.0
+        if self.ramps:
+            return {k: (e, v * f) for k, (e, v) in ROUTES.items()}
+        return {"through": (ROUTES["through"][0], f * sum(v for _, v in ROUTES.values()))}
+
+    def to_dict(self) -> dict:
+        return {"lanes": self.lanes, "speed_kmh": self.speed_kmh, "bend_m": self.bend_m, "ramps": self.ramps,
+                "demand": self.demand}
+
+    def describe(self) -> str:
+        return (f"{self.lanes} lanes, {self.speed_kmh:g} km/h, bend {self.bend_m:g} m, "
+                f"{'ramps' if self.ramps else 'no ramps'}, demand x{self.demand:g}")
+
+
+DEFAULT_ROAD = Road()
+
+
 # ---------------------------------------------------------------------- SUMO tools
 def sumo_home() -> Path:
     import sumo
@@ -99,34 +146,38 @@ def _bend(x0: float, x1: float, height: float, n: int = 25):
     return list(zip(x0 + (x1 - x0) * u, height * (1 - np.cos(2 * np.pi * u)) / 2))
 
 
-def write_network(folder: Path) -> Path:
+def write_network(folder: Path, road: Road = DEFAULT_ROAD) -> Path:
     """Plain-XML nodes/edges/connections, then netconvert -> highway.net.xml."""
     folder.mkdir(parents=True, exist_ok=True)
     W = LANE_WIDTH
-    nodes = {"n0": (0, 0), "n1": (600, 0), "n2": (900, 0), "n3": (1500, 0), "n4": (1750, 0), "n5": (2200, 0),
-             "r0": (250, -75), "r1": (2100, -75)}
-    ramp_y = -3 * W      # the ramps' left border meets the right border of the three main lanes
-    u = np.linspace(0.0, 1.0, 15)
-    rin = list(zip(250 + 350 * u, ramp_y - (75 + ramp_y) * (1 - u) ** 3))
-    rout = list(zip(1750 + 350 * u, ramp_y - (75 + ramp_y) * u ** 3))
+    n = road.lanes
+    v = road.speed_mps
+    nodes = {"n0": (0, 0), "n1": (600, 0), "n2": (900, 0), "n3": (1500, 0), "n4": (1750, 0), "n5": (2200, 0)}
+    bend = _bend(900, 1500, road.bend_m) if road.bend_m > 0 else None
+    r = 1 if road.ramps else 0          # the acceleration / deceleration lane (lane 0 of B and D)
     edges = [  # id, from, to, lanes, speed, shape (left border; spreadType right)
-        ("A", "n0", "n1", 3, MAIN_SPEED, None),
-        ("B", "n1", "n2", 4, MAIN_SPEED, None),           # lane 0: acceleration lane of the on-ramp
-        ("C", "n2", "n3", 3, MAIN_SPEED, _bend(900, 1500, 18.0)),
-        ("D", "n3", "n4", 4, MAIN_SPEED, None),           # lane 0: deceleration lane of the off-ramp
-        ("E", "n4", "n5", 3, MAIN_SPEED, None),
-        ("rin", "r0", "n1", 1, RAMP_SPEED, rin),
-        ("rout", "n4", "r1", 1, RAMP_SPEED, rout),
+        ("A", "n0", "n1", n, v, None),
+        ("B", "n1", "n2", n + r, v, None),           # lane 0: acceleration lane of the on-ramp
+        ("C", "n2", "n3", n, v, bend),
+        ("D", "n3", "n4", n + r, v, None),           # lane 0: deceleration lane of the off-ramp
+        ("E", "n4", "n5", n, v, None),
     ]
-    conns = ([("A", i, "B", i + 1) for i in range(3)] + [("rin", 0, "B", 0)]
-             + [("B", i + 1, "C", i) for i in range(3)]
-             + [("C", i, "D", i + 1) for i in range(3)]
-             + [("D", i + 1, "E", i) for i in range(3)] + [("D", 0, "rout", 0)])
+    conns = ([("A", i, "B", i + r) for i in range(n)] + ([("rin", 0, "B", 0)] if r else [])
+             + [("B", i + r, "C", i) for i in range(n)]
+             + [("C", i, "D", i + r) for i in range(n)]
+             + [("D", i + r, "E", i) for i in range(n)] + ([("D", 0, "rout", 0)] if r else []))
+    if road.ramps:
+        nodes.update({"r0": (250, -75), "r1": (2100, -75)})
+        ramp_y = -n * W      # the ramps' left border meets the right border of the main lanes
+        u = np.linspace(0.0, 1.0, 15)
+        rin = list(zip(250 + 350 * u, ramp_y - (75 + ramp_y) * (1 - u) ** 3))
+        rout = list(zip(1750 + 350 * u, ramp_y - (75 + ramp_y) * u ** 3))
+        edges += [("rin", "r0", "n1", 1, RAMP_SPEED, rin), ("rout", "n4", "r1", 1, RAMP_SPEED, rout)]
     nod = ["<nodes>"] + [f'  <node id="{k}" x="{x}" y="{y}"/>' for k, (x, y) in nodes.items()] + ["</nodes>"]
     edg = ["<edges>"]
-    for eid, a, b, n, v, shape in edges:
+    for eid, a, b, nl, sp, shape in edges:
         s = f' shape="{_shape(shape)}"' if shape else ""
-        edg.append(f'  <edge id="{eid}" from="{a}" to="{b}" numLanes="{n}" speed="{v}" width="{W}"{s}/>')
+        edg.append(f'  <edge id="{eid}" from="{a}" to="{b}" numLanes="{nl}" speed="{sp}" width="{W}"{s}/>')
     edg.append("</edges>")
     con = ["<connections>"] + [f'  <connection from="{a}" to="{b}" fromLane="{i}" toLane="{j}"/>'
                                for a, i, b, j in conns] + ["</connections>"]
@@ -180,15 +231,17 @@ def vehicle_types(rng: np.random.Generator) -> list[dict]:
     return types
 
 
-def write_routes(folder: Path, end_s: float, rng: np.random.Generator, demand: float = 1.0) -> Path:
+def write_routes(folder: Path, end_s: float, rng: np.random.Generator, demand: float = 1.0,
+                 road: Road = DEFAULT_ROAD) -> Path:
     lines = ["<routes>", '  <vTypeDistribution id="mix">']
     for t in vehicle_types(rng):
         attrs = " ".join(f'{k}="{v:.4g}"' if isinstance(v, float) else f'{k}="{v}"' for k, v in t.items())
         lines.append(f"    <vType {attrs}/>")
     lines.append("  </vTypeDistribution>")
-    for rid, (edges, _) in ROUTES.items():
+    routes = road.routes()
+    for rid, (edges, _) in routes.items():
         lines.append(f'  <route id="{rid}" edges="{edges}"/>')
-    for rid, (edges, per_hour) in ROUTES.items():
+    for rid, (edges, per_hour) in routes.items():
         rate = demand * per_hour / 3600.0
         lines.append(f'  <flow id="{rid}" type="mix" route="{rid}" begin="0" end="{end_s:.1f}" '
                      f'period="exp({rate:.6f})" departLane="random" departSpeed="max" departPosLat="center"/>')
@@ -329,7 +382,8 @@ class Frame:
 class Simulation:
     """One SUMO run through libsumo (one per process at a time); `step()` until it returns None."""
 
-    def __init__(self, folder: str | Path, minutes: float, seed: int, warmup_s: float = 0.0, demand: float = 1.0):
+    def __init__(self, folder: str | Path, minutes: float, seed: int, warmup_s: float = 0.0, demand: float = 1.0,
+                 road: Road = DEFAULT_ROAD):
         if not (minutes > 0 and math.isfinite(minutes)):
             raise ValueError(f"minutes must be a positive number, got {minutes!r}")
         if warmup_s < 0:
@@ -340,9 +394,12 @@ class Simulation:
         self.warmup_s = float(warmup_s)
         self.end_s = round(self.warmup_s + 60.0 * self.minutes, 1)
         self.sumo_dir = self.folder / "sumo"
-        self.net = write_network(self.sumo_dir)
-        self.routes = write_routes(self.sumo_dir, self.end_s, np.random.default_rng(self.seed), demand)
-        self.lane_map = lane_map_from_net(self.net)
+        self.road = road
+        self.net = write_network(self.sumo_dir, road)
+        self.routes = write_routes(self.sumo_dir, self.end_s, np.random.default_rng(self.seed), demand, road)
+        name = "SUMO highway (driving-intention simulate)" if road == DEFAULT_ROAD else \
+            f"SUMO highway (driving-intention simulate: {road.describe()})"
+        self.lane_map = lane_map_from_net(self.net, name)
         self._started = False
         self._info: dict[str, VehicleInfo] = {}
         self._segment: dict[str, int] = {}
@@ -499,12 +556,12 @@ def _write_rows(f, frame: Frame) -> None:
 
 
 def simulate(out_dir: str | Path, minutes: float = 5.0, seed: int = 1, progress: bool = True,
-             warmup_s: float = 0.0, demand: float = 1.0) -> dict:
+             warmup_s: float = 0.0, demand: float = 1.0, road: Road = DEFAULT_ROAD) -> dict:
     """Run the scenario and write the output folder; returns the sumo_scene.json record."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    sim = Simulation(out, minutes, seed, warmup_s, demand)
+    sim = Simulation(out, minutes, seed, warmup_s, demand, road)
     sim.lane_map.to_yaml(out / LANES_FILE)
     counter = LaneChangeCounter()
     rows = 0
@@ -547,7 +604,8 @@ def simulate(out_dir: str | Path, minutes: float = 5.0, seed: int = 1, progress:
         "vehicles": len(infos), "tracks": len(seen), "rows": rows,
         "lane_changes": {"left": counter.left, "right": counter.right},
         "teleports": sim.teleports, "collisions": len(sim.collisions), "vehicle_types": dict(sorted(types.items())),
-        "lateral_resolution": LATERAL_RESOLUTION, "demand_per_hour": {k: v[1] * demand for k, v in ROUTES.items()},
+        "lateral_resolution": LATERAL_RESOLUTION, "road": road.to_dict(),
+        "demand_per_hour": {k: v[1] * demand for k, v in road.routes().items()},
         "files": {"trajectories": TRAJECTORY_FILE, "lane_map": LANES_FILE, "vehicles": VEHICLES_FILE},
         "lane_map_digest": sim.lane_map.digest(), "wall_seconds": round(time.time() - t0, 2),
     }
@@ -558,10 +616,18 @@ def simulate(out_dir: str | Path, minutes: float = 5.0, seed: int = 1, progress:
 
 def cmd_simulate(args) -> int:
     out = Path(args.out)
+    try:
+        road = Road(lanes=int(getattr(args, "lanes", 3)), speed_kmh=float(getattr(args, "speed_kmh", 120.0)),
+                    bend_m=float(getattr(args, "bend_m", 18.0)), ramps=not getattr(args, "no_ramps", False),
+                    demand=float(getattr(args, "demand", 1.0)))
+    except ValueError as exc:
+        print(f"driving-intention simulate: error: {exc}", file=sys.stderr)
+        return 2
     rec = simulate(out, float(args.minutes), int(args.seed), progress=sys.stderr.isatty(),
-                   warmup_s=float(getattr(args, "warmup", 0.0) or 0.0))
+                   warmup_s=float(getattr(args, "warmup", 0.0) or 0.0), road=road)
     lc = rec["lane_changes"]
-    print(f"simulated {rec['minutes']:g} min (seed {rec['seed']}, {rec['sumo_version']}): {rec['vehicles']} vehicles, "
+    print(f"simulated {rec['minutes']:g} min of {road.describe()} (seed {rec['seed']}, {rec['sumo_version']}): "
+          f"{rec['vehicles']} vehicles, "
           f"{lc['left']} left / {lc['right']} right lane changes, {rec['teleports']} teleports, "
           f"{rec['wall_seconds']:.1f} s")
     print(f"wrote {out}/ ({SCENE_FILE}, {LANES_FILE}, {TRAJECTORY_FILE}, {VEHICLES_FILE})")

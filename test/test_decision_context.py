@@ -192,3 +192,39 @@ def test_node_window_rows_match_its_emissions_with_interpolated_steps():
     v = rows[0, :, 0]
     assert np.all(np.diff(v) < 0)
     assert np.all(np.isfinite(ans.prob[ans.status == 0]))
+
+
+def test_relative_context_reads_the_speed_profile_not_its_level():
+    """decision_context_relative: the decision reads v minus its window mean: the same windows at any speed
+    level give the same answer (a road with other speeds), a window that slows down another one; the
+    model's input ranges then leave the level of v out."""
+    from driving_intention.models.input_ranges import read_columns
+    s = _samples()
+    rng = np.random.default_rng(9)
+    # lane changers slow down over the window, keepers hold their speed; the levels overlap
+    slope = np.where(s.y == KEEP, 0.0, -0.4)[:, None] * np.arange(9)[None, :]
+    s.X[:, :, 0] = rng.uniform(10, 20, (len(s), 1)) + slope + rng.normal(0, 0.1, (len(s), 9))
+    rel = train(s, _settings(decision_context=["v"], decision_context_relative=True))
+    assert rel.decision["context_relative"] is True and rel.decision_arrays["ctx_mean"] == pytest.approx([0.0], abs=1e-9)
+    w = s.X[:30].copy()
+    p = Scorer(rel).score(w).prob
+    for shift in (-8.0, 15.0):
+        faster = w.copy()
+        faster[:, :, 0] += shift
+        np.testing.assert_allclose(Scorer(rel).score(faster).prob, p, rtol=0, atol=1e-9)
+    braking = w.copy()
+    braking[:, :, 0] = 15.0 - 0.4 * np.arange(9)
+    steady = w.copy()
+    steady[:, :, 0] = 15.0
+    assert np.all(Scorer(rel).score(braking).prob[:, KEEP] < Scorer(rel).score(steady).prob[:, KEEP])
+    # the values relative to the window mean, missing steps at the mean (0)
+    present = np.ones((2, 9), bool)
+    present[1, 4] = False
+    rows = np.tile(np.array([14.0, 0.0, 1.8, 1.8])[None, None, :], (2, 9, 1))
+    rows[:, :, 0] = np.arange(9) + 10.0
+    vals = dec.context_values(rel.decision, rows, present)[..., 0]
+    np.testing.assert_allclose(vals[0], np.arange(9) - 4.0)
+    assert vals[1, 4] == 0.0 and vals[1].sum() == pytest.approx(0.0)
+    assert 0 not in read_columns(rel)                          # v's level is not an input of this model
+    with pytest.raises(SettingsError):
+        _settings(decision_context=["v"], decision_context_relative="yes")

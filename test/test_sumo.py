@@ -386,3 +386,37 @@ def test_feed_refuses_a_non_loopback_environment(tmp_path):
     rc = feed.proc.wait(30)
     feed.stop()
     assert rc == 2 and "refusing to start" in feed.log() and "ROS_DOMAIN_ID is not set" in feed.log()
+
+
+# ---------------------------------------------------------------------- other roads, a corpus of them
+@pytest.mark.parametrize("road", [dict(lanes=2, speed_kmh=80.0, bend_m=0.0, ramps=False, demand=0.7),
+                                  dict(lanes=5, speed_kmh=130.0, bend_m=40.0, ramps=True, demand=1.9)])
+def test_other_roads_are_simulated_on_their_own_map(tmp_path, road):
+    from driving_intention.simulate import Road
+    r = Road(**road)
+    rec = simulate(tmp_path / "s", minutes=0.5, seed=4, progress=False, road=r)
+    assert rec["road"] == r.to_dict() and rec["vehicles"] > 10
+    sc = read_folder(tmp_path / "s")
+    lm = sc.lane_map
+    main = [ln for ln in lm.lanes if ln.lane_id.startswith("A_")]        # the first edge: the main lanes only
+    assert len(main) == r.lanes and r.describe() in lm.name
+    assert (not any(ln.lane_id.startswith("rin") for ln in lm.lanes)) == (not r.ramps)
+    # every state is on a lane; the speed limit shows in the traffic
+    cols = read_trajectories(tmp_path / "s" / "trajectories.csv")
+    assert np.mean(lm.locate(cols["x"], cols["y"]).lane >= 0) > 0.99
+    assert np.percentile(cols["speed"], 95) < r.speed_mps * 1.45
+    with pytest.raises(ValueError, match="lanes"):
+        Road(lanes=0)
+
+
+def test_corpus_fans_out_over_roads_and_is_read_as_one_dataset(tmp_path):
+    from driving_intention.corpus import build_corpus, draw_roads
+    assert draw_roads(4, 7) == draw_roads(4, 7) and draw_roads(4, 7) != draw_roads(4, 8)
+    m = build_corpus(tmp_path / "c", roads=2, minutes=0.3, seed=7, jobs=2, progress=False)
+    assert [e["folder"] for e in m["roads"]] == ["road_00", "road_01"] and not any(e["cached"] for e in m["roads"])
+    assert detect(tmp_path / "c") == "sumo_corpus"
+    res = load_folder(tmp_path / "c")
+    assert [s.scene_id for s in res.scenes] == ["road_00", "road_01"]
+    assert [s.meta["road"] for s in res.scenes] == [e["road"] for e in m["roads"]]
+    again = build_corpus(tmp_path / "c", roads=2, minutes=0.3, seed=7, jobs=2, progress=False)
+    assert all(e["cached"] for e in again["roads"])           # a re-run simulates only what changed

@@ -32,8 +32,11 @@ class LoadResult:
     errors: list[str] = field(default_factory=list)
 
 
+CORPUS_FILE = "corpus.json"      # a folder of SUMO runs over several roads (corpus.py)
+
+
 def detect(folder: str | Path) -> str:
-    """'commonroad', 'ngsim_csv', 'sumo' or 'rosbag' for a dataset folder, else DatasetError."""
+    """'commonroad', 'ngsim_csv', 'sumo', 'sumo_corpus' or 'rosbag' for a dataset folder, else DatasetError."""
     from .commonroad import is_commonroad_file
     from .ngsim_csv import is_ngsim_csv
     from .rosbag import is_rosbag_folder
@@ -48,6 +51,8 @@ def detect(folder: str | Path) -> str:
         return "rosbag"
     if is_sumo_folder(folder):
         return "sumo"
+    if (folder / CORPUS_FILE).is_file():
+        return "sumo_corpus"
     xml = sorted(folder.glob("*.xml"))
     if xml and any(is_commonroad_file(p) for p in xml[:5]):
         return "commonroad"
@@ -69,6 +74,15 @@ def load_folder(folder: str | Path, strict: bool = False, limit: int | None = No
     kind = detect(folder)
     if kind == "sumo":
         return LoadResult(kind, [sumo.read_folder(folder)])
+    if kind == "sumo_corpus":              # `driving-intention corpus`: one SUMO folder per road
+        import json
+        try:
+            roads = json.loads((folder / CORPUS_FILE).read_text())["roads"]
+            subs = [folder / r["folder"] for r in roads]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise DatasetError(f"{folder / CORPUS_FILE}: not a corpus manifest ({exc})") from None
+        subs = subs if limit is None else subs[:limit]
+        return LoadResult(kind, [sumo.read_folder(p) for p in subs])
     if kind == "rosbag":
         from . import rosbag
         contents = rosbag.read_bag(folder, progress=progress, strict=strict)

@@ -22,7 +22,9 @@ as in the paper, simply that HMM's log-likelihood). Then, by ``IntentionModel.de
     ``decision.ctx_mean`` / ``decision.ctx_scale`` and clipped to +-CTX_CLIP. A column the HMMs do
     not model can still inform the decision this way (README: the speed level carries most of what
     is known 2-3 s before a lane change on NGSIM). A missing step takes the mean of the window's
-    present steps. Then D = (C - n_keep) x len(suffix_steps) + len(context_columns) x context_steps.
+    present steps. With ``context_relative`` (true) the values are taken relative to the window's mean
+    of the column (the decision reads how the speed changes over the window, not its level, which
+    differs between roads). Then D = (C - n_keep) x len(suffix_steps) + len(context_columns) x context_steps.
 
     Optional *MLP members* (``mlp_members`` = n > 0): n small neural networks (one hidden layer of
     ReLU units, softmax output; arrays ``decision.mlp_in_mean`` / ``mlp_in_scale`` (D,) that
@@ -102,6 +104,8 @@ def _validate_context(model) -> None:
     names = d.get("context_names")
     if names is not None and names != [names_all[c] for c in cols]:
         raise ModelError(f"decision.context_names {names!r} are not the columns {cols} of {model.feature_set}")
+    if not isinstance(d.get("context_relative", False), bool):
+        raise ModelError("decision.context_relative must be true or false")
     k = d.get("context_steps")
     if not (isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= T_MAX):
         raise ModelError(f"decision.context_steps must be a step count in 1..{T_MAX}, got {k!r}")
@@ -179,13 +183,26 @@ def context_features(model, rows: np.ndarray | None, present: np.ndarray) -> np.
     rows = np.asarray(rows, dtype=np.float64)
     if rows.shape[1] < k:
         raise ValueError(f"the decision reads the last {k} steps of a window; got {rows.shape[1]}")
-    r = rows[:, -k:, :][:, :, cols]                                                      # (N, k, nc)
-    ok = np.asarray(present, bool)[:, -k:, None] & np.isfinite(r)
-    n = ok.sum(axis=1)                                                                   # (N, nc)
-    fill = np.where(n > 0, np.where(ok, r, 0.0).sum(axis=1) / np.maximum(n, 1), model.decision_arrays["ctx_mean"])
-    r = np.where(ok, r, fill[:, None, :])
+    r = context_values(model.decision, rows, present, model.decision_arrays["ctx_mean"])
     z = (r - model.decision_arrays["ctx_mean"]) / model.decision_arrays["ctx_scale"]
     return np.clip(z, -CTX_CLIP, CTX_CLIP).reshape(N, k * len(cols))
+
+
+def context_values(decision: dict, rows: np.ndarray, present: np.ndarray, default=None) -> np.ndarray:
+    """(N, k, nc) raw context values of the window's last k steps, missing steps filled with the mean of
+    the present ones (``default`` where none is); with ``context_relative`` minus that mean, so the
+    decision reads the profile of a column over the window (e.g. the speed change), not its level."""
+    cols = [int(c) for c in decision["context_columns"]]
+    k = int(decision["context_steps"])
+    r = np.asarray(rows, dtype=np.float64)[:, -k:, :][:, :, cols]                         # (N, k, nc)
+    ok = np.asarray(present, bool)[:, -k:, None] & np.isfinite(r)
+    n = ok.sum(axis=1)                                                                   # (N, nc)
+    mean = np.where(ok, r, 0.0).sum(axis=1) / np.maximum(n, 1)
+    fill = np.where(n > 0, mean, 0.0 if default is None else default)
+    r = np.where(ok, r, fill[:, None, :])
+    if decision.get("context_relative", False):
+        r = r - fill[:, None, :]
+    return r
 
 
 def suffix_steps(model, T: int) -> list[int]:

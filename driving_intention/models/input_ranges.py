@@ -29,8 +29,11 @@ MARGIN = 0.1
 
 
 def read_columns(model) -> list[int]:
-    """Feature-row positions the model reads: its HMM columns, then the decision's context columns."""
+    """Feature-row positions the model reads as values: its HMM columns, then the decision's context
+    columns (unless the decision reads them relative to their window mean: their level is not an input)."""
     cols = [int(c) for c in model.column_index]
+    if model.decision.get("context_relative", False):
+        return cols
     for c in model.decision.get("context_columns", []) or []:
         if int(c) not in cols:
             cols.append(int(c))

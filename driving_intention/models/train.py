@@ -22,6 +22,7 @@ Settings file (config/train/*.yaml), all keys optional::
     decision: bayes               # bayes (softmax of ll + log-prior) | logistic (models/decision.py)
     suffix_steps: [9, 3, 1]       # logistic: window suffixes whose log-likelihoods it reads
     decision_context: []          # logistic: feature columns it also reads directly, every step
+    decision_context_relative: false  # ... relative to their window mean (the profile, not the level)
     decision_mlp: 0               # logistic: MLP members averaged with the regression (0 = none)
     decision_mlp_hidden: 64       # ... hidden ReLU units of each
     decision_mlp_alpha: 0.1       # ... their L2 penalty
@@ -76,6 +77,7 @@ class TrainSettings:
     decision: str = "bayes"
     suffix_steps: list = field(default_factory=lambda: [9, 3, 1])
     decision_context: list = field(default_factory=list)
+    decision_context_relative: bool = False
     decision_mlp: int = 0
     decision_mlp_hidden: int = 64
     decision_mlp_alpha: float = 0.1
@@ -159,6 +161,7 @@ class TrainSettings:
              and len(set(self.decision_context)) == len(self.decision_context),
              f"decision_context must be a list of distinct columns of {self.feature_set} ({', '.join(cols)})")
         need(not self.decision_context or self.decision == "logistic", "decision_context needs decision: logistic")
+        need(isinstance(self.decision_context_relative, bool), "decision_context_relative must be true or false")
         for k, lo, hi in (("decision_mlp", 0, 16), ("decision_mlp_hidden", 1, 1024)):
             v = getattr(self, k)
             need(isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, f"{k} must be an integer in {lo}..{hi}, got {v!r}")
@@ -245,13 +248,15 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
     if s.decision_context:
         names = feature_columns(s.feature_set)
         cols = [names.index(c) for c in s.decision_context]
-        vals = X[:, :, cols].reshape(-1, len(cols))
-        vals = vals[np.all(np.isfinite(vals), axis=1)]
+        model.decision.update({"context_columns": cols, "context_names": list(s.decision_context),
+                               "context_steps": int(T)})
+        if s.decision_context_relative:
+            model.decision["context_relative"] = True
+        ok = np.all(np.isfinite(X[:, :, cols]), axis=2)
+        vals = dec.context_values(model.decision, X, ok)[ok]
         if vals.shape[0] < 2:
             raise ModelError("no finite training values of the decision's context columns")
         sd = vals.std(axis=0)
-        model.decision.update({"context_columns": cols, "context_names": list(s.decision_context),
-                               "context_steps": int(T)})
         model.decision_arrays = {"ctx_mean": vals.mean(axis=0), "ctx_scale": np.where(sd > 1e-6, sd, 1.0)}
     sc = Scorer(model)
     feats = []
