@@ -37,9 +37,11 @@ class CliError(Exception):
 
 # ---------------------------------------------------------------------- shared helpers
 def load_samples(data_dirs, feature_set: str, region=None, smooth_s: float = 0.5, strict: bool = False,
-                 progress: bool = True, after_change: bool = False):
+                 progress: bool = True, after_change: bool = False, max_windows: int | None = None):
     """(samples, desc) of dataset folders; with ``after_change`` (samples, desc, after-change windows),
-    the latter a separate samples.AfterChangeSet that is never part of ``samples``."""
+    the latter a separate samples.AfterChangeSet that is never part of ``samples``. ``max_windows``:
+    at most that many windows per folder (a uniform random subset, seeded by the folder's name; the
+    after-change windows thinned by the same fraction) -- for large simulated corpora."""
     from .datasets import load_folder
     from .features import RegionParams
     from .samples import AfterChangeSet, SampleSet, build_samples, build_samples_and_after_change
@@ -53,9 +55,18 @@ def load_samples(data_dirs, feature_set: str, region=None, smooth_s: float = 0.5
             acs.append(ac)
         else:
             s = build_samples(res.scenes, feature_set, region or RegionParams(), smooth_s, progress=progress)
+        n_all = len(s)
+        if max_windows is not None and n_all > max_windows:
+            import zlib
+            import numpy as np
+            rng = np.random.default_rng(zlib.crc32(Path(d).name.encode()))
+            s = s.subset(np.sort(rng.choice(n_all, max_windows, replace=False)))
+            if after_change:
+                m = int(round(len(acs[-1]) * max_windows / n_all))
+                acs[-1] = acs[-1].subset(np.sort(rng.choice(len(acs[-1]), m, replace=False)))
         sets.append(s)
         desc.append({"path": str(d), "kind": res.kind, "scenes": len(res.scenes), "skipped": len(res.errors),
-                     "samples": len(s)})
+                     "samples": len(s), **({"samples_before_max_windows": n_all} if len(s) < n_all else {})})
         if res.kind == "ngsim_csv" and not feature_set.startswith("target."):
             print(f"note: {d} holds one vehicle per scene; its surrounding features are all empty regions",
                   file=sys.stderr)
@@ -99,10 +110,12 @@ def cmd_train(a) -> int:
     t0 = time.time()
     if s.after_change_keep:
         from .samples import with_after_change_keep
-        samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True)
+        samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True,
+                                         max_windows=getattr(a, "max_windows", None))
         samples = with_after_change_keep(samples, ac)
     else:
-        samples, desc = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s)
+        samples, desc = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s,
+                                     max_windows=getattr(a, "max_windows", None))
     _print_counts(samples)
     model = train(samples, s, progress=True, data_desc=desc)
     model.meta["command"] = " ".join(["driving-intention"] + sys.argv[1:]) if a.record_command else ""
@@ -158,7 +171,7 @@ def cmd_cv(a) -> int:
         import numpy as np
         from .samples import with_after_change_keep
         ex, ex_desc, ex_ac = load_samples(a.train_extra, s.feature_set, s.region_params(), s.smooth_s,
-                                          after_change=True)
+                                          after_change=True, max_windows=getattr(a, "max_windows", None))
         ex.group = np.array([f"extra:{g}" for g in ex.group], dtype=object)
         ex_ac.group = np.array([f"extra:{g}" for g in ex_ac.group], dtype=object)
         extra = with_after_change_keep(ex, ex_ac) if s.after_change_keep else ex
@@ -231,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--config", type=Path, help="training settings YAML (config/train/*.yaml)")
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting")
     t.add_argument("--no-record-command", dest="record_command", action="store_false")
+    t.add_argument("--max-windows", type=int, default=None, metavar="N",
+                   help="at most N windows per --data folder (a uniform random subset; for large simulated corpora)")
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser("evaluate", help="evaluate a model on every sample of a dataset folder")
@@ -249,6 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--plots", type=Path)
     c.add_argument("--train-extra", action="append", type=Path, default=[], metavar="DIR",
                    help="data added to every training fold and never tested (e.g. a simulated corpus)")
+    c.add_argument("--max-windows", type=int, default=None, metavar="N",
+                   help="at most N windows per --train-extra folder (a uniform random subset)")
     c.set_defaults(func=cmd_cv)
 
     i = sub.add_parser("inspect", help="print a model file's header and settings")

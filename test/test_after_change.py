@@ -264,3 +264,17 @@ def test_second_change_report_counts_and_recall():
     assert r["other"]["n"][i] == lc.size - 10 and r["other"]["recall"][i] == pytest.approx(1.0)
     assert r["second"]["pooled"] == {"n": 10, "recall": pytest.approx(0.4)} and r["second"]["n"][0] == 0
     assert "second change" in format_second_change(r)
+
+
+def test_max_windows_takes_a_seeded_uniform_subset_per_folder(commonroad_dir):
+    from driving_intention.cli import load_samples
+    full, _, ac = load_samples([commonroad_dir], "target.v2", progress=False, after_change=True)
+    a, desc, ac_a = load_samples([commonroad_dir], "target.v2", progress=False, after_change=True, max_windows=100)
+    b, _, _ = load_samples([commonroad_dir], "target.v2", progress=False, after_change=True, max_windows=100)
+    assert len(a) == 100 < len(full) and desc[0]["samples_before_max_windows"] == len(full)
+    assert np.array_equal(a.t_end, b.t_end) and np.array_equal(a.vehicle, b.vehicle)     # seeded: the same subset
+    keys = set(zip(full.vehicle, full.t_end, full.y))
+    assert set(zip(a.vehicle, a.t_end, a.y)) <= keys
+    assert len(ac_a) == round(len(ac) * 100 / len(full))
+    same, _, _ = load_samples([commonroad_dir], "target.v2", progress=False, after_change=True, max_windows=10**6)
+    assert len(same) == len(full)

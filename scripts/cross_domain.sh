@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# Issue 17: one model across roads. Builds the simulated corpora (cached), then trains and scores
+# three configurations -- default (decision reads v), portable (no v), relative (decision reads v
+# relative to its window mean) -- on NGSIM only, simulation only and both, and tests them on
+#   (a) the shared per-vehicle CSV set (5-fold CV; simulation only: all of it, it was never trained on),
+#   (b) the shared CommonRoad set (likewise),
+#   (c) simulated roads and seeds never used in training (corpus seed 200).
+# Simulated data only ever enters training folds (cv --train-extra). JSON: docs/results/cross_domain/.
+# STEPS="..." runs a subset (names below); each step is skipped when its JSON exists (FRESH=1 redoes).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DI=.venv/bin/driving-intention
+OUT=docs/results/cross_domain
+M=.cache/cross_domain
+D=../shared/data
+mkdir -p "$OUT" "$M"
+$DI corpus --out .cache/corpus_train --roads 12 --minutes 4 --seed 100 --jobs 2
+$DI corpus --out .cache/corpus_test --roads 6 --minutes 4 --seed 200 --jobs 2
+N="--data $D/ngsim_us101_vehicles --data $D/ngsim_us101_commonroad"
+CAP="--max-windows 20000"     # windows of the simulated corpus used in training (a uniform random subset)
+declare -A CFG=([default]="--config config/train/default.yaml"
+                [portable]="--config config/train/portable.yaml"
+                [relative]="--config config/train/default.yaml --set decision_context_relative=true")
+step() { [[ -z "${STEPS:-}" || " $STEPS " == *" $1 "* ]]; }
+need() { [[ -n "${FRESH:-}" || ! -s "$1" ]]; }
+for c in default portable relative; do
+  for tr in ngsim sim both; do
+    model=$M/${c}_${tr}.npz
+    step "$c:$tr" || continue
+    case $tr in
+      ngsim) data="$N" ;;
+      sim)   data="--data .cache/corpus_train $CAP" ;;
+      both)  data="$N --data .cache/corpus_train $CAP" ;;
+    esac
+    need "$model" && $DI train $data ${CFG[$c]} --out "$model"
+    # (c) unseen simulated roads
+    need "$OUT/${c}_${tr}_on_sim_test.json" && $DI evaluate --model "$model" --data .cache/corpus_test \
+      --json "$OUT/${c}_${tr}_on_sim_test.json"
+    for set in vehicles commonroad; do
+      j="$OUT/${c}_${tr}_on_${set}.json"
+      need "$j" || continue
+      case $tr in
+        ngsim) $DI cv --data $D/ngsim_us101_$set ${CFG[$c]} --json "$j" ;;
+        both)  $DI cv --data $D/ngsim_us101_$set ${CFG[$c]} --train-extra .cache/corpus_train $CAP --json "$j" ;;
+        sim)   $DI evaluate --model "$model" --data $D/ngsim_us101_$set --json "$j" ;;
+      esac
+    done
+  done
+done

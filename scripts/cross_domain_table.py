@@ -1,0 +1,61 @@
+#!/usr/bin/env python3
+"""Markdown tables of the cross-domain experiment (scripts/cross_domain.sh -> docs/results/cross_domain/).
+
+    .venv/bin/python scripts/cross_domain_table.py [docs/results/cross_domain] [--metric macro_f1]
+
+One table per test set: (a) the shared per-vehicle CSV set, (b) the shared CommonRoad set (5-fold CV
+mean; a model trained on simulation only is scored on all of it), (c) unseen simulated roads; one row
+per configuration and training data, the metric per prediction time h = 0 ... 3 s, and for the CV
+rows the opposite share just after a lane change (pooled).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+CONFIGS = (("default", "default (decision reads v)"), ("portable", "portable (no v)"),
+           ("relative", "relative (decision reads v - its window mean)"))
+TRAINING = (("ngsim", "NGSIM"), ("sim", "simulation"), ("both", "NGSIM + simulation"))
+TESTS = (("vehicles", "(a) shared per-vehicle CSV set"), ("commonroad", "(b) shared CommonRoad set"),
+         ("sim_test", "(c) unseen simulated roads (6 roads, corpus seed 200)"))
+
+
+def _vals(d: dict, metric: str):
+    v = d[metric]
+    return v["mean"] if isinstance(v, dict) else v
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("root", nargs="?", default="docs/results/cross_domain", type=Path)
+    ap.add_argument("--metric", default="macro_f1")
+    a = ap.parse_args()
+    for key, title in TESTS:
+        rows = []
+        for c, clabel in CONFIGS:
+            for t, tlabel in TRAINING:
+                p = a.root / f"{c}_{t}_on_{key}.json"
+                if not p.exists():
+                    continue
+                d = json.loads(p.read_text())
+                vals = _vals(d, a.metric)
+                ac = d.get("after_change") or {}
+                pooled = ac.get("pooled_over_k", {}).get("opposite", {}).get("mean") if "pooled_over_k" in ac else \
+                    (ac.get("pooled") or {}).get("opposite")
+                how = "CV" if isinstance(d[a.metric], dict) else "all"
+                rows.append(f"| {clabel} | {tlabel} ({how}) | " + " | ".join("-" if v is None else f"{v:.3f}" for v in vals)
+                            + f" | {'-' if pooled is None else f'{pooled:.3f}'} |")
+        if not rows:
+            continue
+        print(f"{title}, {a.metric}:\n")
+        print("| model | trained on | " + " | ".join(f"{h:.1f} s" for h in (0, .5, 1, 1.5, 2, 2.5, 3))
+              + " | opposite after a change |")
+        print("|---|---|" + "---|" * 8)
+        print("\n".join(rows))
+        print()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
