@@ -169,6 +169,10 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     # resampled windows of issue 16)
     models = {"default": load_model(default_model_path()), "portable": load_model(portable_model_path())}
     models["previous"] = models["default"]
+    # and the default without its recorded input ranges: what the input monitor costs (issue 17)
+    import dataclasses
+    d = models["default"]
+    models["no_monitor"] = dataclasses.replace(d, meta={k: v for k, v in d.meta.items() if k != "input_ranges"})
     out = []
     warm, meas = 60, (150 if quick else 600)
     for n in (10, 50, 200):
@@ -179,7 +183,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
         ok = 0
         for k, raw in enumerate(msgs):
             names = list(models)
-            for name in names[k % 3:] + names[:k % 3]:
+            for name in names[k % len(names):] + names[:k % len(names)]:
                 t0 = time.perf_counter()
                 dec = decode_tracked_array(raw)
                 if dec is None:
@@ -191,18 +195,21 @@ def bench_node_cycle(quick: bool) -> list[dict]:
                     times[name].append(dt)
                     if name == "default":
                         ok += int((ans.status == 0).sum())
-        t, tp, tv = times["default"], times["portable"], times["previous"]
+        t, tp, tv, tm = times["default"], times["portable"], times["previous"], times["no_monitor"]
         row = {"n": n, "p50_ms": round(percentile(t, 50), 3), "p99_ms": round(percentile(t, 99), 3),
                "max_ms": round(max(t), 3), "cycles": len(t), "predictions": ok,
                "model": models["default"].meta.get("name"),
                "portable_p50_ms": round(percentile(tp, 50), 3), "portable_p99_ms": round(percentile(tp, 99), 3),
                "previous_p50_ms": round(percentile(tv, 50), 3), "previous_p99_ms": round(percentile(tv, 99), 3),
-               "p99_vs_previous": round(percentile(t, 99) / percentile(tv, 99), 3)}
+               "p99_vs_previous": round(percentile(t, 99) / percentile(tv, 99), 3),
+               "no_monitor_p50_ms": round(percentile(tm, 50), 3), "no_monitor_p99_ms": round(percentile(tm, 99), 3),
+               "p50_vs_no_monitor": round(percentile(t, 50) / percentile(tm, 50), 3)}
         out.append(row)
         print(f"node_cycle n={n:<4} p50 {row['p50_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms  max {row['max_ms']:.2f} ms "
               f"({len(t)} cycles, {ok} predictions); portable model side by side p50 {row['portable_p50_ms']:.2f} "
               f"p99 {row['portable_p99_ms']:.2f} ms; previous cycle (exact-hit windows) p50 {row['previous_p50_ms']:.2f} "
-              f"p99 {row['previous_p99_ms']:.2f} ms (p99 ratio {row['p99_vs_previous']:.2f})", flush=True)
+              f"p99 {row['previous_p99_ms']:.2f} ms (p99 ratio {row['p99_vs_previous']:.2f}); without the input monitor "
+              f"p50 {row['no_monitor_p50_ms']:.2f} ms (p50 ratio {row['p50_vs_no_monitor']:.2f})", flush=True)
     if blas is not None:
         blas.restore_original_limits()
     return out

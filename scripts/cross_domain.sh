@@ -23,8 +23,8 @@ declare -A CFG=([default]="--config config/train/default.yaml"
                 [relative]="--config config/train/default.yaml --set decision_context_relative=true")
 step() { [[ -z "${STEPS:-}" || " $STEPS " == *" $1 "* ]]; }
 need() { [[ -n "${FRESH:-}" || ! -s "$1" ]]; }
-for c in default portable relative; do
-  for tr in ngsim sim both; do
+for tr in ngsim sim both; do
+  for c in relative portable default; do
     model=$M/${c}_${tr}.npz
     step "$c:$tr" || continue
     case $tr in
