@@ -3,8 +3,9 @@
 
     .venv/bin/python scripts/cross_domain_table.py [docs/results/cross_domain] [--metric macro_f1]
 
-One table per test set: (a) the shared per-vehicle CSV set, (b) the shared CommonRoad set (5-fold CV
-mean; a model trained on simulation only is scored on all of it), (c) unseen simulated roads; one row
+One table per test set: (a) the shared per-vehicle CSV set, (b) the shared CommonRoad set (5-fold CV:
+the pooled out-of-fold figure, so that it compares with a model trained on simulation only, which is
+scored on all of the set; ``--cv-figure mean`` for the fold means), (c) unseen simulated roads; one row
 per configuration and training data, the metric per prediction time h = 0 ... 3 s, and for the CV
 rows the opposite share just after a lane change (pooled).
 """
@@ -21,15 +22,22 @@ TESTS = (("vehicles", "(a) shared per-vehicle CSV set"), ("commonroad", "(b) sha
          ("sim_test", "(c) unseen simulated roads (6 roads, corpus seed 200)"))
 
 
-def _vals(d: dict, metric: str):
+def _vals(d: dict, metric: str, cv_figure: str):
+    """A CV report's pooled out-of-fold figure (one metric over every window, like a model scored on all of
+    a set it never saw) or its fold mean; a plain report's figure."""
     v = d[metric]
-    return v["mean"] if isinstance(v, dict) else v
+    if not isinstance(v, dict):
+        return v
+    return d["pooled"][metric] if cv_figure == "pooled" else v["mean"]
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("root", nargs="?", default="docs/results/cross_domain", type=Path)
     ap.add_argument("--metric", default="macro_f1")
+    ap.add_argument("--cv-figure", choices=("pooled", "mean"), default="pooled",
+                    help="CV rows: the pooled out-of-fold figure (default; comparable with the rows scored on all "
+                         "of a set) or the mean over folds")
     a = ap.parse_args()
     for key, title in TESTS:
         rows = []
@@ -39,11 +47,13 @@ def main() -> int:
                 if not p.exists():
                     continue
                 d = json.loads(p.read_text())
-                vals = _vals(d, a.metric)
+                vals = _vals(d, a.metric, a.cv_figure)
                 ac = d.get("after_change") or {}
-                pooled = ac.get("pooled_over_k", {}).get("opposite", {}).get("mean") if "pooled_over_k" in ac else \
+                # the share of all after-change windows called a change back (CV: out of fold, pooled)
+                pooled = (ac.get("pooled") or {}).get("pooled", {}).get("opposite") if "pooled_over_k" in ac else \
                     (ac.get("pooled") or {}).get("opposite")
-                how = "CV" if isinstance(d[a.metric], dict) else "all"
+                how = ("CV, pooled out of fold" if a.cv_figure == "pooled" else "CV, fold mean") \
+                    if isinstance(d[a.metric], dict) else "all windows"
                 rows.append(f"| {clabel} | {tlabel} ({how}) | " + " | ".join("-" if v is None else f"{v:.3f}" for v in vals)
                             + f" | {'-' if pooled is None else f'{pooled:.3f}'} |")
         if not rows:
