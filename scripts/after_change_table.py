@@ -27,36 +27,36 @@ def f3(v):
     return "-" if v is None else f"{v:.3f}".lstrip("0") if v >= 0 else f"{v:.3f}"
 
 
+def reports(root: Path):
+    """(set name, run label, CV report) of every run present, sets and runs in table order."""
+    for key, name in SETS:
+        for run, label in RUNS:
+            p = root / f"{run}_cv_{key}.json"
+            if p.exists():
+                yield name, label, json.loads(p.read_text())
+
+
 def main(root: Path) -> int:
     print("| set, model | opposite direction at 0.5 / 1.0 / 1.5 / 2.0 s (pooled) | same direction (pooled) | "
           "keep windows called a change | macro-F1 h = 0 ... 3 s |")
     print("|---|---|---|---|---|")
-    for key, name in SETS:
-        for run, label in RUNS:
-            p = root / f"{run}_cv_{key}.json"
-            if not p.exists():
-                continue
-            d = json.loads(p.read_text())
-            a = d["after_change"]
-            po = a["pooled_over_k"]
-            print(f"| {name}, {label} | " + " / ".join(f3(v) for v in a["opposite"]["mean"])
-                  + f" ({f3(po['opposite']['mean'])}) | " + " / ".join(f3(v) for v in a["same"]["mean"])
-                  + f" ({f3(po['same']['mean'])}) | {f3(a['keep_change_share']['mean'])} | "
-                  + " ".join(f3(v) for v in d["macro_f1"]["mean"]) + " |")
+    for name, label, d in reports(root):
+        a = d["after_change"]
+        po = a["pooled_over_k"]
+        print(f"| {name}, {label} | " + " / ".join(f3(v) for v in a["opposite"]["mean"])
+              + f" ({f3(po['opposite']['mean'])}) | " + " / ".join(f3(v) for v in a["same"]["mean"])
+              + f" ({f3(po['same']['mean'])}) | {f3(a['keep_change_share']['mean'])} | "
+              + " ".join(f3(v) for v in d["macro_f1"]["mean"]) + " |")
     print()
     print("| set, model | second changes: recall at h = 0 ... 3 s (pooled) | n | other changes (pooled) |")
     print("|---|---|---|---|")
-    for key, name in SETS:
-        for run, label in RUNS:
-            p = root / f"{run}_cv_{key}.json"
-            if not p.exists():
-                continue
-            sc = json.loads(p.read_text()).get("second_change")
-            if not sc:
-                continue
-            s, o = sc["second"], sc["other"]
-            print(f"| {name}, {label} | " + " ".join(f3(v) for v in s["recall"]) + f" ({f3(s['pooled']['recall'])}) | "
-                  + "/".join(str(n) for n in s["n"]) + f" | {f3(o['pooled']['recall'])} |")
+    for name, label, d in reports(root):
+        sc = d.get("second_change")
+        if not sc:
+            continue
+        s, o = sc["second"], sc["other"]
+        print(f"| {name}, {label} | " + " ".join(f3(v) for v in s["recall"]) + f" ({f3(s['pooled']['recall'])}) | "
+              + "/".join(str(n) for n in s["n"]) + f" | {f3(o['pooled']['recall'])} |")
     seeds = root / "seeds"
     rows = {}
     for run, _ in RUNS:
