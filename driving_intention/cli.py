@@ -79,6 +79,15 @@ def load_samples(data_dirs, feature_set: str, region=None, smooth_s: float = 0.5
     return SampleSet.concat(sets), desc
 
 
+def training_set(tr, settings, after_change=None, extra=None):
+    """The windows a model of ``settings`` trains on: ``tr``, plus the after-change windows of its groups
+    as keep when ``settings.after_change_keep`` says so, plus training-only ``extra`` windows."""
+    from .samples import SampleSet, with_after_change_keep
+    if settings.after_change_keep:
+        tr = with_after_change_keep(tr, after_change)
+    return tr if extra is None else SampleSet.concat([tr, extra])
+
+
 def _settings(path, overrides):
     from .models.train import TrainSettings
     import yaml
@@ -108,14 +117,9 @@ def cmd_train(a) -> int:
 
     s = _settings(a.config, a.set)
     t0 = time.time()
-    if s.after_change_keep:
-        from .samples import with_after_change_keep
-        samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True,
-                                         max_windows=getattr(a, "max_windows", None))
-        samples = with_after_change_keep(samples, ac)
-    else:
-        samples, desc = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s,
+    samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True,
                                      max_windows=getattr(a, "max_windows", None))
+    samples = training_set(samples, s, ac)
     _print_counts(samples)
     model = train(samples, s, progress=True, data_desc=desc)
     model.meta["command"] = " ".join(["driving-intention"] + sys.argv[1:]) if a.record_command else ""
@@ -128,8 +132,7 @@ def cmd_train(a) -> int:
 
 
 def cmd_evaluate(a) -> int:
-    from .evaluation import (evaluate_model, format_after_change, format_second_change, format_table,
-                             plot_after_change, plot_report, write_json)
+    from .evaluation import evaluate_model, format_beside, format_table, plot_after_change, plot_report, write_json
     from .models import load_model
 
     model = load_model(a.model)
@@ -141,8 +144,7 @@ def cmd_evaluate(a) -> int:
     rep = evaluate_model(model, samples, desc, after_change=ac, prob_out=probs)
     write_json(rep, a.json)
     print(format_table(rep))
-    print(format_after_change(rep["after_change"]))
-    print(format_second_change(rep["second_change"]))
+    print(format_beside(rep))
     print(f"wrote {a.json}")
     if a.plots:
         title = f"{model.meta.get('name', model.kind)} on {', '.join(map(str, a.data))}"
@@ -158,8 +160,7 @@ def _region_of(model):
 
 
 def cmd_cv(a) -> int:
-    from .evaluation import (cross_validate, format_after_change, format_second_change, format_table,
-                             plot_after_change, plot_report, write_json)
+    from .evaluation import cross_validate, format_beside, format_table, plot_after_change, plot_report, write_json
     from .models.train import train
 
     s = _settings(a.config, a.set)
@@ -169,30 +170,20 @@ def cmd_cv(a) -> int:
     extra = None
     if getattr(a, "train_extra", None):           # training-only data: in every fold's training, never tested
         import numpy as np
-        from .samples import with_after_change_keep
         ex, ex_desc, ex_ac = load_samples(a.train_extra, s.feature_set, s.region_params(), s.smooth_s,
                                           after_change=True, max_windows=getattr(a, "max_windows", None))
         ex.group = np.array([f"extra:{g}" for g in ex.group], dtype=object)
         ex_ac.group = np.array([f"extra:{g}" for g in ex_ac.group], dtype=object)
-        extra = with_after_change_keep(ex, ex_ac) if s.after_change_keep else ex
+        extra = training_set(ex, s, ex_ac)
         desc = desc + [dict(d, role="training only") for d in ex_desc]
         print(f"training-only data: {len(extra)} windows added to every training fold")
-
-    def fit(tr):
-        if s.after_change_keep:                   # the training folds' after-change windows as keep
-            from .samples import with_after_change_keep
-            tr = with_after_change_keep(tr, ac)
-        if extra is not None:
-            from .samples import SampleSet
-            tr = SampleSet.concat([tr, extra])
-        return train(tr, s)
+    fit = lambda tr: train(training_set(tr, s, ac, extra), s)       # noqa: E731 (a fold's own after-change windows)
     rep = cross_validate(samples, fit, folds=a.folds, progress=True, label=s.label(),
                          after_change=ac, oof_out=oof)
     rep.update({"settings": s.to_dict(), "data": desc, "label": s.label()})
     write_json(rep, a.json)
     print(format_table(rep))
-    print(format_after_change(rep["after_change"]))
-    print(format_second_change(rep["second_change"]))
+    print(format_beside(rep))
     print(f"wrote {a.json}  ({rep['seconds']} s)")
     if a.plots:
         title = f"{s.label()}, {a.folds}-fold CV"

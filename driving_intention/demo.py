@@ -27,8 +27,7 @@ def _say(text: str) -> None:
 
 def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | None = None) -> int:
     from .datasets.rosbag import NS
-    from .evaluation import (format_after_change, format_second_change, format_table, plot_after_change,
-                             plot_report, write_json)
+    from .evaluation import format_beside, format_table, plot_after_change, plot_report, write_json
     from .paths import portable_model_path
     from .ros.bag import write_bag
     from .ros.replay import replay_bag
@@ -90,11 +89,9 @@ def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | 
           f"{f['replay_speed_x']:.1f}x real time")
     print()
     print(format_table(rep))
-    if rep.get("after_change"):
+    if rep.get("after_change") or rep.get("second_change"):
         print()
-        print(format_after_change(rep["after_change"]))
-    if rep.get("second_change"):
-        print(format_second_change(rep["second_change"]))
+        print(format_beside(rep))
     print()
     for p in plots:
         print(f"plot: {p}")

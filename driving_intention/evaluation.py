@@ -159,9 +159,8 @@ def second_change_report(samples: SampleSet, prob: np.ndarray, max_gap_s: float 
     ok = np.all(np.isfinite(prob), axis=1)
     pred = prob.argmax(axis=1)
     lc = (samples.y != KEEP) & ok
-    gap = samples.since_change_s + samples.h            # t_c - previous t_c (NaN: none)
-    second = lc & (gap <= max_gap_s + 1e-9)
-    other = lc & ~(gap <= max_gap_s + 1e-9)
+    near = samples.since_change_s + samples.h <= max_gap_s + 1e-9    # t_c - previous t_c (NaN: none)
+    second, other = lc & near, lc & ~near
     out = {"max_gap_s": max_gap_s, "horizons_s": list(HORIZONS_S)}
     for name, sel in (("second", second), ("other", other)):
         d = {"n": [], "recall": []}
@@ -220,7 +219,8 @@ def after_change_report(ac, prob_ac: np.ndarray, keep_y=None, keep_prob=None, ks
         sel_c = ok & (ac.change == c)
         d = {"opposite": [], "same": [], "n": []}
         for kk in ks:
-            r = _shares(pred[sel_c & (ac.after_k == kk)], ac.change[sel_c & (ac.after_k == kk)])
+            m = sel_c & (ac.after_k == kk)
+            r = _shares(pred[m], ac.change[m])
             for key in d:
                 d[key].append(r[key])
         d["pooled"] = _shares(pred[sel_c], ac.change[sel_c])
@@ -454,6 +454,17 @@ def _cell(m, sd=None) -> str:
     if sd is not None:
         return f"{m:.3f}±{sd:.3f}".rjust(13)
     return f"{m:>13.3f}"
+
+
+def format_beside(rep: dict) -> str:
+    """The tables reported beside the headline metrics, those the report holds: the after-change windows
+    (format_after_change) and the changes that follow another one (format_second_change)."""
+    parts = []
+    if rep.get("after_change"):
+        parts.append(format_after_change(rep["after_change"]))
+    if rep.get("second_change"):
+        parts.append(format_second_change(rep["second_change"]))
+    return "\n".join(parts)
 
 
 def format_after_change(ac: dict) -> str:

@@ -68,8 +68,8 @@ def fit_check(scenes, model, progress: bool = False) -> dict:
 
 
 def format_fit(rep: dict) -> str:
-    src = ", ".join(d.get("name", "?") for d in rep["trained_on"]) or "?"
-    lines = [f"model {rep['model']}, trained on {src}; {rep['answers']} vehicle answers",
+    from .models.input_ranges import data_names
+    lines = [f"model {rep['model']}, trained on {data_names(rep['trained_on'])}; {rep['answers']} vehicle answers",
              f"{'feature':<10}{'training 1-99 %':>22}{'below':>9}{'above':>9}"]
     for f in rep["features"]:
         rng = f"{f['training_p01']:.3g} .. {f['training_p99']:.3g}"

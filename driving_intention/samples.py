@@ -180,18 +180,42 @@ def label_series(series: VehicleSeries, rel: np.ndarray, step_s: float = STEP_S,
     return events, lc, keep
 
 
-def _window_fields(s: VehicleSeries, e: int, lm, X, t_end, lane_id, hl, hr, veh, T: int = WINDOW_STEPS) -> None:
-    """Append the window of series ``s`` ending at index ``e``: rows, end time, lane id, sides, vehicle."""
-    X.append(s.rows[e - T + 1:e + 1])
-    t_end.append(float(s.k[e] * s.step_s))
-    li = int(s.lane[e])
-    lf = int(s.lane[e - T + 1])
-    lane_id.append(lm.lanes[li].lane_id if li >= 0 else "")
-    # a change to a side is possible when the lane at the start or at the end of the window has a
-    # neighbour there (at h = 0 the window ends in the new lane)
-    hl.append(bool(any(lm.has_left[i] for i in (li, lf) if i >= 0)))
-    hr.append(bool(any(lm.has_right[i] for i in (li, lf) if i >= 0)))
-    veh.append(s.vehicle_id)
+class _Windows:
+    """The windows of one scene being collected (scene_samples, scene_after_change): per window its rows,
+    end time, lane id, sides and vehicle; ``fields(y, h)`` gives SampleSet's positional fields."""
+
+    def __init__(self, scene: Scene, feature_set: str, params: RegionParams, smooth_s: float,
+                 series: list[VehicleSeries] | None):
+        self.scene = scene
+        self.fs = resolve_feature_set(feature_set)
+        self.cols = columns(self.fs)
+        self.series = series if series is not None else scene_series(scene, self.fs, params, smooth_s=smooth_s)
+        self.rel = scene.lane_map.relation_matrix
+        self.X, self.t_end, self.lane_id, self.hl, self.hr, self.veh = [], [], [], [], [], []
+
+    def add(self, s: VehicleSeries, e: int, T: int = WINDOW_STEPS) -> None:
+        """The window of series ``s`` ending at index ``e``."""
+        lm = self.scene.lane_map
+        self.X.append(s.rows[e - T + 1:e + 1])
+        self.t_end.append(float(s.k[e] * s.step_s))
+        li = int(s.lane[e])
+        lf = int(s.lane[e - T + 1])
+        self.lane_id.append(lm.lanes[li].lane_id if li >= 0 else "")
+        # a change to a side is possible when the lane at the start or at the end of the window has a
+        # neighbour there (at h = 0 the window ends in the new lane)
+        self.hl.append(bool(any(lm.has_left[i] for i in (li, lf) if i >= 0)))
+        self.hr.append(bool(any(lm.has_right[i] for i in (li, lf) if i >= 0)))
+        self.veh.append(s.vehicle_id)
+
+    def fields(self, y, h) -> tuple:
+        n = len(self.t_end)
+        sc = self.scene
+        return (np.array(self.X, dtype=np.float64).reshape(n, WINDOW_STEPS, len(self.cols)),
+                np.asarray(y, dtype=np.int64), np.asarray(h, dtype=np.float64),
+                np.array([sc.group] * n, dtype=object), np.array([sc.scene_id] * n, dtype=object),
+                np.array(self.veh, dtype=object), np.array(self.t_end, dtype=np.float64),
+                np.array(self.lane_id, dtype=object), np.array(self.hl, dtype=bool), np.array(self.hr, dtype=bool),
+                self.fs, self.cols)
 
 
 def since_change(t_c: np.ndarray, t_end: float, h: float) -> float:
@@ -204,28 +228,17 @@ def since_change(t_c: np.ndarray, t_end: float, h: float) -> float:
 
 def scene_samples(scene: Scene, feature_set: str, params: RegionParams = RegionParams(),
                   smooth_s: float = SMOOTH_S, series: list[VehicleSeries] | None = None) -> SampleSet:
-    fs = resolve_feature_set(feature_set)
-    cols = columns(fs)
-    if series is None:
-        series = scene_series(scene, fs, params, smooth_s=smooth_s)
-    rel = scene.lane_map.relation_matrix
-    X, y, h, t_end, lane_id, hl, hr, veh, since = [], [], [], [], [], [], [], [], []
-    T = WINDOW_STEPS
-    for s in series:
-        events, lc, keep = label_series(s, rel)
+    w = _Windows(scene, feature_set, params, smooth_s, series)
+    y, h, since = [], [], []
+    for s in w.series:
+        events, lc, keep = label_series(s, w.rel)
         t_c = np.array(sorted(ev.t_c for ev in events), dtype=np.float64)
         items = [(e, lab, hh) for e, lab, hh in lc] + [(e, KEEP, np.nan) for e in keep]
         for e, lab, hh in items:
-            _window_fields(s, e, scene.lane_map, X, t_end, lane_id, hl, hr, veh)
+            w.add(s, e)
             y.append(lab); h.append(hh)
-            since.append(since_change(t_c, t_end[-1], hh))
-    n = len(y)
-    F = len(cols)
-    return SampleSet(
-        np.array(X, dtype=np.float64).reshape(n, T, F), np.array(y, dtype=np.int64), np.array(h, dtype=np.float64),
-        np.array([scene.group] * n, dtype=object), np.array([scene.scene_id] * n, dtype=object),
-        np.array(veh, dtype=object), np.array(t_end), np.array(lane_id, dtype=object),
-        np.array(hl, dtype=bool), np.array(hr, dtype=bool), fs, cols, since_change_s=np.array(since, dtype=np.float64))
+            since.append(since_change(t_c, w.t_end[-1], hh))
+    return SampleSet(*w.fields(y, h), since_change_s=np.array(since, dtype=np.float64))
 
 
 def build_samples(scenes: list[Scene], feature_set: str, params: RegionParams = RegionParams(),
@@ -304,27 +317,17 @@ def after_change_series(series: VehicleSeries, rel: np.ndarray, step_s: float = 
 
 def scene_after_change(scene: Scene, feature_set: str, params: RegionParams = RegionParams(),
                        smooth_s: float = SMOOTH_S, series: list[VehicleSeries] | None = None) -> AfterChangeSet:
-    fs = resolve_feature_set(feature_set)
-    cols = columns(fs)
-    if series is None:
-        series = scene_series(scene, fs, params, smooth_s=smooth_s)
-    rel = scene.lane_map.relation_matrix
-    lm = scene.lane_map
-    T = WINDOW_STEPS
-    X, t_end, lane_id, hl, hr, veh, ak, ch = [], [], [], [], [], [], [], []
-    for s in series:
-        for e, lab, kk in after_change_series(s, rel):
-            _window_fields(s, e, lm, X, t_end, lane_id, hl, hr, veh)
+    w = _Windows(scene, feature_set, params, smooth_s, series)
+    ak, ch = [], []
+    for s in w.series:
+        for e, lab, kk in after_change_series(s, w.rel):
+            w.add(s, e)
             ak.append(kk)
             ch.append(lab)
     n = len(ak)
-    return AfterChangeSet(
-        np.array(X, dtype=np.float64).reshape(n, T, len(cols)), np.full(n, KEEP, dtype=np.int64),
-        np.full(n, np.nan), np.array([scene.group] * n, dtype=object), np.array([scene.scene_id] * n, dtype=object),
-        np.array(veh, dtype=object), np.array(t_end, dtype=np.float64), np.array(lane_id, dtype=object),
-        np.array(hl, dtype=bool), np.array(hr, dtype=bool), fs, cols, {"after_change": True},
-        since_change_s=np.array(ak, dtype=np.float64) * STEP_S,
-        after_k=np.array(ak, dtype=np.int64), change=np.array(ch, dtype=np.int64))
+    return AfterChangeSet(*w.fields(np.full(n, KEEP), np.full(n, np.nan)), {"after_change": True},
+                          since_change_s=np.array(ak, dtype=np.float64) * STEP_S,
+                          after_k=np.array(ak, dtype=np.int64), change=np.array(ch, dtype=np.int64))
 
 
 def build_after_change(scenes: list[Scene], feature_set: str, params: RegionParams = RegionParams(),

@@ -165,17 +165,14 @@ def run_one(run: dict, data: Path, folds: int) -> dict:
     from .baselines import cv_per_horizon, cv_pooled, heuristic_predict
     from .evaluation import cross_validate
     from .models.train import TrainSettings, train
-    from .samples import with_after_change_keep
+    from .cli import training_set
 
     t0 = time.time()
     kind = run["type"]
     if kind == "hmm":
         s = TrainSettings.from_dict(dict(run["config"]), run["label"])
         samples, ac = _samples(data, s.feature_set, s)
-        if s.after_change_keep:                    # the training folds' after-change windows as keep
-            fit = lambda tr: train(with_after_change_keep(tr, ac), s)   # noqa: E731
-        else:
-            fit = lambda tr: train(tr, s)            # noqa: E731
+        fit = lambda tr: train(training_set(tr, s, ac), s)      # noqa: E731 (a fold's own after-change windows)
         rep = cross_validate(samples, fit, folds=folds, progress=True, label=run["label"], after_change=ac)
         rep["settings"] = s.to_dict()
     else:

@@ -58,6 +58,11 @@ def training_ranges(X: np.ndarray, feature_set: str, cols: list[int], data=None)
                      for d in (data or [])]}
 
 
+def data_names(data: list) -> str:
+    """The training data's folder names of an ``input_ranges`` record, for messages."""
+    return ", ".join(d.get("name", "?") for d in data or []) or "unrecorded data"
+
+
 @dataclass
 class InputRanges:
     """A model's input ranges, ready to test rows: ``outside(rows)`` -> (below, above), (N, K) bool."""
@@ -103,6 +108,6 @@ class InputRanges:
             return v < self.lo[None, :], v > self.hi[None, :]
 
     def describe(self) -> str:
-        src = ", ".join(d.get("name", "?") for d in self.data) or "unrecorded data"
+        src = data_names(self.data)
         parts = [f"{n} {a:.3g}..{b:.3g}" for n, a, b in zip(self.names, self.p_lo, self.p_hi)]
         return f"trained on {src}; 1st-99th percentiles: " + ", ".join(parts)

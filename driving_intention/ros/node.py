@@ -40,6 +40,7 @@ from visualization_msgs.msg import MarkerArray
 from .. import ros_env
 from ..lanes import LaneMap, LaneMapError
 from ..models import ModelError, load_model
+from ..models.input_ranges import data_names
 from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlineConfig, OnlinePredictor, limit_blas_threads
 from ..paths import default_model_path, resolve
 from . import cdr, convert
@@ -502,9 +503,8 @@ class PredictorNode(Node):
         for name in mon.ranges.names:
             values[f"outside_training: {name}"] = f"{sh[name]:.3f}"
         alerts = mon.alerts()
-        data = ", ".join(d.get("name", "?") for d in mon.ranges.data) or "the training data"
         for a in alerts:
-            self._log_once(f"ood:{a.column}:{a.side}", a.text(mon.window_s, data), prefix="")
+            self._log_once(f"ood:{a.column}:{a.side}", a.text(mon.window_s, data_names(mon.ranges.data)), prefix="")
         return alerts
 
     def _check_publisher_types(self) -> None:

@@ -675,8 +675,7 @@ def _decode(answers: list):
 
 
 def cmd_replay(args) -> int:
-    from ..evaluation import (format_after_change, format_second_change, format_table, plot_after_change,
-                              plot_report, write_json)
+    from ..evaluation import format_beside, format_table, plot_after_change, plot_report, write_json
     from ..lanes import LaneMap
     from ..paths import default_model_path
 
@@ -720,10 +719,8 @@ def cmd_replay(args) -> int:
               f"answer {f['samples_without_answer']}, scored (status OK) {f['samples_scored']}")
     if rep.get("horizons_s"):
         print(format_table(rep))
-    if rep.get("after_change"):
-        print(format_after_change(rep["after_change"]))
-    if rep.get("second_change"):
-        print(format_second_change(rep["second_change"]))
+    if rep.get("after_change") or rep.get("second_change"):
+        print(format_beside(rep))
     print(f"wrote {args.json}")
     if args.plots and rep.get("horizons_s"):
         title = f"replay of {Path(args.bag).name} through the node ({rep['model']})"
