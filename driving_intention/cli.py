@@ -36,6 +36,9 @@ class CliError(Exception):
 
 
 # ---------------------------------------------------------------------- shared helpers
+SIMULATED_KINDS = ("sumo", "sumo_corpus")       # dataset kinds --max-windows thins (real data never is)
+
+
 def load_samples(data_dirs, feature_set: str, region=None, smooth_s: float = 0.5, strict: bool = False,
                  progress: bool = True, after_change: bool = False, max_windows: int | None = None):
     """(samples, desc) of dataset folders; with ``after_change`` (samples, desc, after-change windows),
@@ -56,7 +59,7 @@ def load_samples(data_dirs, feature_set: str, region=None, smooth_s: float = 0.5
         else:
             s = build_samples(res.scenes, feature_set, region or RegionParams(), smooth_s, progress=progress)
         n_all = len(s)
-        if max_windows is not None and n_all > max_windows:
+        if max_windows is not None and n_all > max_windows and res.kind in SIMULATED_KINDS:
             import zlib
             import numpy as np
             rng = np.random.default_rng(zlib.crc32(Path(d).name.encode()))
@@ -236,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting")
     t.add_argument("--no-record-command", dest="record_command", action="store_false")
     t.add_argument("--max-windows", type=int, default=None, metavar="N",
-                   help="at most N windows per --data folder (a uniform random subset; for large simulated corpora)")
+                   help="at most N windows per simulated --data folder (a uniform random subset; real data is never thinned)")
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser("evaluate", help="evaluate a model on every sample of a dataset folder")
@@ -256,7 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--train-extra", action="append", type=Path, default=[], metavar="DIR",
                    help="data added to every training fold and never tested (e.g. a simulated corpus)")
     c.add_argument("--max-windows", type=int, default=None, metavar="N",
-                   help="at most N windows per --train-extra folder (a uniform random subset)")
+                   help="at most N windows per simulated --train-extra folder (a uniform random subset)")
     c.set_defaults(func=cmd_cv)
 
     i = sub.add_parser("inspect", help="print a model file's header and settings")

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Issue 17: one model across roads. Builds the simulated corpora (cached), then trains and scores
 # three configurations -- default (decision reads v), portable (no v), relative (decision reads v
-# relative to its window mean) -- on NGSIM only, simulation only and both, and tests them on
+# relative to its window mean) -- on NGSIM only, simulation only, both (20,000 simulated windows) and
+# "even" (both, 6,500 simulated windows: as many as real ones in a CSV training fold), and tests them on
 #   (a) the shared per-vehicle CSV set (5-fold CV; simulation only: all of it, it was never trained on),
 #   (b) the shared CommonRoad set (likewise),
 #   (c) simulated roads and seeds never used in training (corpus seed 200).
@@ -18,12 +19,13 @@ $DI corpus --out .cache/corpus_train --roads 12 --minutes 4 --seed 100 --jobs 2
 $DI corpus --out .cache/corpus_test --roads 6 --minutes 4 --seed 200 --jobs 2
 N="--data $D/ngsim_us101_vehicles --data $D/ngsim_us101_commonroad"
 CAP="--max-windows 20000"     # windows of the simulated corpus used in training (a uniform random subset)
+EVEN="--max-windows 6500"     # "even": about as many simulated windows as a CSV training fold holds real ones
 declare -A CFG=([default]="--config config/train/default.yaml"
                 [portable]="--config config/train/portable.yaml"
                 [relative]="--config config/train/default.yaml --set decision_context_relative=true")
 step() { [[ -z "${STEPS:-}" || " $STEPS " == *" $1 "* ]]; }
 need() { [[ -n "${FRESH:-}" || ! -s "$1" ]]; }
-for tr in ngsim sim both; do
+for tr in ngsim sim both even; do
   for c in relative portable default; do
     model=$M/${c}_${tr}.npz
     step "$c:$tr" || continue
@@ -31,6 +33,7 @@ for tr in ngsim sim both; do
       ngsim) data="$N" ;;
       sim)   data="--data .cache/corpus_train $CAP" ;;
       both)  data="$N --data .cache/corpus_train $CAP" ;;
+      even)  data="$N --data .cache/corpus_train $EVEN" ;;
     esac
     need "$model" && $DI train $data ${CFG[$c]} --out "$model"
     # (c) unseen simulated roads
@@ -42,6 +45,7 @@ for tr in ngsim sim both; do
       case $tr in
         ngsim) $DI cv --data $D/ngsim_us101_$set ${CFG[$c]} --json "$j" ;;
         both)  $DI cv --data $D/ngsim_us101_$set ${CFG[$c]} --train-extra .cache/corpus_train $CAP --json "$j" ;;
+        even)  $DI cv --data $D/ngsim_us101_$set ${CFG[$c]} --train-extra .cache/corpus_train $EVEN --json "$j" ;;
         sim)   $DI evaluate --model "$model" --data $D/ngsim_us101_$set --json "$j" ;;
       esac
     done

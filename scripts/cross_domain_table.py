@@ -17,7 +17,8 @@ from pathlib import Path
 
 CONFIGS = (("default", "default (decision reads v)"), ("portable", "portable (no v)"),
            ("relative", "relative (decision reads v - its window mean)"))
-TRAINING = (("ngsim", "NGSIM"), ("sim", "simulation"), ("both", "NGSIM + simulation"))
+TRAINING = (("ngsim", "NGSIM"), ("sim", "simulation"), ("both", "NGSIM + simulation"),
+            ("even", "NGSIM + simulation, 6,500 simulated windows"))
 TESTS = (("vehicles", "(a) shared per-vehicle CSV set"), ("commonroad", "(b) shared CommonRoad set"),
          ("sim_test", "(c) unseen simulated roads (6 roads, corpus seed 200)"))
 

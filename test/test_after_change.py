@@ -266,9 +266,13 @@ def test_second_change_report_counts_and_recall():
     assert "second change" in format_second_change(r)
 
 
-def test_max_windows_takes_a_seeded_uniform_subset_per_folder(commonroad_dir):
+def test_max_windows_thins_simulated_folders_only(commonroad_dir, monkeypatch):
+    from driving_intention import cli
     from driving_intention.cli import load_samples
     full, _, ac = load_samples([commonroad_dir], "target.v2", progress=False, after_change=True)
+    real, desc, _ = load_samples([commonroad_dir], "target.v2", progress=False, after_change=True, max_windows=100)
+    assert len(real) == len(full) and "samples_before_max_windows" not in desc[0]     # real data: never thinned
+    monkeypatch.setattr(cli, "SIMULATED_KINDS", ("commonroad",))      # the same folder read as if simulated
     a, desc, ac_a = load_samples([commonroad_dir], "target.v2", progress=False, after_change=True, max_windows=100)
     b, _, _ = load_samples([commonroad_dir], "target.v2", progress=False, after_change=True, max_windows=100)
     assert len(a) == 100 < len(full) and desc[0]["samples_before_max_windows"] == len(full)
