@@ -37,6 +37,7 @@ setup(
     entry_points={
         "console_scripts": [
             "predictor = driving_intention.ros.node:main",
+            "predictor_lifecycle = driving_intention.ros.lifecycle:main",
             "sumo_feed = driving_intention.ros.sumo_feed:main",
             "driving-intention = driving_intention.cli:main",
         ],

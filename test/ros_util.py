@@ -90,3 +90,35 @@ def odometry(vid: str, stamp: float, x: float, lane: int, speed: float = 12.0, f
     m.pose.pose.orientation = quat_of_yaw(0.0)
     m.twist.twist.linear.x = float(speed)
     return m
+
+
+def call(node, srv_type, name: str, request, timeout: float = 20.0):
+    """Call service ``name`` of type ``srv_type`` from ``node`` over DDS and return the response."""
+    cli = node.create_client(srv_type, name)
+    try:
+        if not cli.wait_for_service(timeout_sec=timeout):
+            raise TimeoutError(f"service {name} not available after {timeout} s")
+        fut = cli.call_async(request)
+        deadline = time.time() + timeout
+        while not fut.done() and time.time() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        if not fut.done():
+            raise TimeoutError(f"no response from {name} after {timeout} s")
+        return fut.result()
+    finally:
+        node.destroy_client(cli)
+
+
+def set_parameters(node, target: str, values: dict):
+    """``ros2 param set`` over DDS: SetParameters on node ``target``; the list of SetParametersResult."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+    return call(node, SetParameters, f"{target}/set_parameters", req).results
+
+
+def get_parameters(node, target: str, names: list) -> dict:
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.parameter import parameter_value_to_python
+    res = call(node, GetParameters, f"{target}/get_parameters", GetParameters.Request(names=list(names)))
+    return {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -124,12 +124,7 @@ class OnlinePredictor:
         self.lane_map = lane_map
         self.cfg = (config or OnlineConfig()).validate(model)
         self.model = model
-        # class log-prior shift: p(c) <- p(c) exp(s_c) / sum; works the same for every decision
-        # (bayes: a change of the priors; logistic: a shift of the intercepts)
-        self._prior_weight = None
-        if self.cfg.log_prior is not None and any(float(v) != 0.0 for v in self.cfg.log_prior):
-            s = np.asarray(self.cfg.log_prior, dtype=np.float64)
-            self._prior_weight = np.exp(s - s.max())
+        self._prior_weight = self._prior(self.cfg)
         self.region = RegionParams(**(self.cfg.region or model.meta.get("settings", {}).get("region") or {}))
         self.scorer = Scorer(model)
         from ..models.decision import context_columns
@@ -148,6 +143,37 @@ class OnlinePredictor:
         self._pending: dict = {}          # observe(): vehicles whose latest message was refused -> reason
         self._recency: float | None = None   # update(): surrounding vehicles must be in the newest message
         self.over_limit_reason = f"beyond max_vehicles = {self.cfg.max_vehicles} vehicles in one message"
+
+    # settings a running predictor can change (the node's live parameters); the others shape its state
+    FIXED = ("step_s", "window_steps", "smooth_s", "grid_s", "history_len", "region")
+
+    @staticmethod
+    def _prior(cfg: OnlineConfig):
+        """Class log-prior shift: p(c) <- p(c) exp(s_c) / sum; works the same for every decision (bayes: a
+        change of the priors; logistic: a shift of the intercepts). None = as trained."""
+        if cfg.log_prior is None or all(float(v) == 0.0 for v in cfg.log_prior):
+            return None
+        s = np.asarray(cfg.log_prior, dtype=np.float64)
+        return np.exp(s - s.max())
+
+    def check_retune(self, config: OnlineConfig) -> OnlineConfig:
+        """``config`` validated as a change of this running predictor's settings (ConfigError if a
+        setting that shapes its state would change, or a value is invalid)."""
+        for k in self.FIXED:
+            if getattr(config, k) != getattr(self.cfg, k):
+                raise ConfigError(f"{k} cannot change while the predictor runs")
+        return replace(config).validate(self.model)
+
+    def retune(self, config: OnlineConfig) -> None:
+        """Apply new settings from the next cycle on (windows, vehicles and counters are kept)."""
+        cfg = self.check_retune(config)
+        self.cfg = cfg
+        self.gate.cfg = cfg
+        self._prior_weight = self._prior(cfg)
+        self.monitor.window_s = float(cfg.ood_window_s)
+        self.monitor.warn_share = float(cfg.ood_warn_share)
+        self.monitor.min_answers = int(cfg.ood_min_answers)
+        self.over_limit_reason = f"beyond max_vehicles = {cfg.max_vehicles} vehicles in one message"
 
     @property
     def tracked(self) -> int:

@@ -1,163 +1,81 @@
 """The ROS 2 node ``predictor``: tracked vehicles in, lane-change intentions out.
 
-A thin shell around online.OnlinePredictor: it reads its parameters (config/predictor.yaml),
-loads the model and lane map, subscribes to the input topic, and for every input message runs one
-prediction cycle and publishes one VehicleIntentionArray with the input's stamp. It also publishes
-RViz markers and diagnostics. All timing decisions come from message stamps; wall-clock timers
-only drive the check for wrongly typed publishers on the input topic (which also publishes the
-diagnostics while such a publisher is present and no input arrives).
+A thin shell around online.OnlinePredictor: it reads its parameters (ros/parameters.py,
+config/predictor.yaml), loads the model and lane map, subscribes to the input topic, and for every
+input message runs one prediction cycle and publishes one VehicleIntentionArray with the input's
+stamp. It also publishes RViz markers and diagnostics. All timing decisions come from message stamps;
+wall-clock timers only drive the check for wrongly typed publishers on the input topic (which also
+publishes the diagnostics while such a publisher is present and no input arrives).
+
+``PredictorShell`` is the node's behaviour in four steps -- declare (parameters), configure (check
+them, load model and lane map, create the publishers), activate (subscriptions and timer live),
+deactivate (no input taken, no output, the windows kept) -- and cleanup. ``PredictorNode`` (the
+``predictor`` executable) runs declare, configure and activate in its constructor;
+ros/lifecycle.py's ``LifecyclePredictorNode`` (``predictor_lifecycle``) runs them as managed-node
+transitions. ros/spin.py runs either until SIGINT / SIGTERM.
 
 Robustness: a bad vehicle or message is answered (STATUS_INVALID_INPUT with a reason), counted in
 the diagnostics ("rejected: <cause>") and logged once per cause, never per message. Parameters are
 checked at start-up (types included); a bad one ends the process with exit code 2 and one line
-saying which parameter is wrong and why. An unexpected error inside a cycle is logged (with its
-traceback, once per kind), answered, and all windows restart (the state is no longer trusted).
+saying which parameter is wrong and why. Live parameters (`ros2 param set`) are checked the same way;
+a bad value is refused with the reason and the old one kept. An unexpected error inside a cycle is
+logged (with its traceback, once per kind), answered, and all windows restart (the state is no
+longer trusted).
 """
 from __future__ import annotations
 
-import gc
 import math
-import signal
-import sys
 import time
 import traceback
 from collections import deque
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data)
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
-from .. import ros_env
 from ..lanes import LaneMap, LaneMapError
 from ..models import ModelError, load_model
 from ..models.input_ranges import data_names
-from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlineConfig, OnlinePredictor, limit_blas_threads
+from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlinePredictor
 from ..paths import default_model_path, resolve
 from . import cdr, convert
+from .parameters import (INPUT_TYPES, PARAMETERS, READ_ONLY, RENAMED, StartupError, _typed, check,  # noqa: F401
+                         qos, typed_parameters)
+from .spin import params_file_problem, run  # noqa: F401 (params_file_problem: re-exported)
 
-INPUT_TYPES = {"tracked_vehicles": "driving_intention_msgs/msg/TrackedVehicleArray",
-               "odometry": "nav_msgs/msg/Odometry"}
-
-# name: (default, description)
-PARAMETERS = {
-    "model_file": ("", "model file (.npz); empty = the bundled default config/models/default.npz"),
-    "lane_map_file": ("lanes/us101_ngsim_12ft.yaml", "lane map (YAML/JSON), absolute or relative to config/"),
-    "input_type": ("tracked_vehicles", "tracked_vehicles (TrackedVehicleArray) or odometry (nav_msgs/Odometry)"),
-    "input_topic": ("tracked_vehicles", "topic of TrackedVehicleArray input"),
-    "odometry_topic": ("v2v/odometry", "topic of Odometry input (one vehicle per message, child_frame_id = id)"),
-    "output_topic": ("vehicle_intentions", "topic of the VehicleIntentionArray output"),
-    "lane_map_topic": ("lane_map", "latched std_msgs/String with a lane map (YAML/JSON); a new map replaces the "
-                                   "current one and restarts all windows; empty = no subscription"),
-    "markers_topic": ("vehicle_intentions/markers", "topic of the MarkerArray for RViz"),
-    "diagnostics_topic": ("/diagnostics", "topic of the DiagnosticArray"),
-    "input_qos": ("sensor_data", "sensor_data (best effort, depth 5) or reliable (reliable, keep last depth)"),
-    "input_qos_depth": (10, "history depth of the reliable input QoS"),
-    "frame_id": ("map", "frame the input poses must be in (the lane map's frame)"),
-    "step_s": (0.5, "window step [s] (the models are trained on 0.5)"),
-    "window_steps": (9, "window length T (the models are trained on 9)"),
-    "smooth_s": (0.5, "state smoothing window [s] (must match the model's training)"),
-    "stale_s": (2.0, "a vehicle unseen this long (by stamps) is dropped [s]"),
-    "min_covered_steps": (9, "covered window steps (the newest among them) needed before a vehicle is predicted"),
-    "max_gap_s": (1.0, "a window step between observations at most this far apart is interpolated; longer gaps "
-                       "are missing steps [s]"),
-    "max_extrapolation_s": (0.2, "the newest window step may lie this far after a vehicle's newest observation [s]"),
-    "reorder_allowance_s": (0.5, "an observation older than its vehicle's newest by at most this is put in place; "
-                                 "older ones are refused and counted [s]"),
-    "grid_s": (0.1, "window steps sit on multiples of this (a divisor of step_s); an answer's window ends at the "
-                    "multiple nearest to its cycle time [s]"),
-    "log_prior": ([0.0, 0.0, 0.0], "added to the class log-odds (left, right, keep) of the trained decision; all "
-                                   "zeros = as trained"),
-    "hysteresis": (0.0, "keep the previous intention unless another is more probable by this margin"),
-    "max_vehicles": (2000, "at most this many vehicles of one message are predicted (tracked ones first); the "
-                           "others are answered as invalid input"),
-    "odometry_length": (4.5, "vehicle length assumed for Odometry input [m]"),
-    "odometry_width": (1.8, "vehicle width assumed for Odometry input [m]"),
-    "output_rate_hz": (10.0, "Odometry input: cycles per second of stamp time; each answers every tracked vehicle"),
-    "input_latency_s": (0.1, "Odometry input: a cycle's time is the newest stamp seen minus this (messages may "
-                             "arrive this late and still be interpolated) [s]"),
-    "publish_markers": (True, "publish the MarkerArray"),
-    "marker_period_s": (0.5, "at most one MarkerArray per this much stamp time [s]"),
-    "diagnostics_period_s": (1.0, "one DiagnosticArray per this much stamp time [s]"),
-    "ood_window_s": (10.0, "the share of answered vehicles whose input lies outside the model's training ranges "
-                           "is counted over this much stamp time [s]"),
-    "ood_warn_share": (0.2, "a feature outside its training range for at least this share of the answers: "
-                            "a warning (once per feature and side) and diagnostics level WARN"),
-    "ood_min_answers": (50, "... once that window holds at least this many vehicle answers"),
-}
+NODE_NAME = "driving_intention_predictor"
 
 
-# parameters of earlier versions: what took their place (a warning at start-up says so)
-RENAMED = {
-    "min_observed_steps": "window steps are resampled from each vehicle's observations now; set min_covered_steps",
-    "time_tolerance_s": "window steps are resampled from each vehicle's observations now (max_gap_s, "
-                        "max_extrapolation_s)",
-    "odometry_sync_tolerance_s": "Odometry input is answered on a cycle of its own now (output_rate_hz, "
-                                 "input_latency_s)",
-}
+class PredictorShell:
+    """The predictor's ROS behaviour, for a Node or a LifecycleNode (see the module docstring)."""
 
+    predictor: OnlinePredictor | None = None
+    sub = None
+    map_sub = None
+    pub = None
+    marker_pub = None
+    diag_pub = None
+    type_timer = None
 
-class StartupError(Exception):
-    pass
-
-
-def _typed(name: str, value, default):
-    """A parameter's value checked against the type of its default (an integer is a valid double)."""
-    def bad(kind):
-        raise StartupError(f"parameter {name} must be {kind}, got {value!r} ({type(value).__name__})")
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            bad("true or false")
-        return value
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            bad("an integer")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            bad("a number")
-        return float(value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            bad("a string")
-        return value
-    if isinstance(default, list):
-        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-            bad("a list of numbers")
-        items = list(value)
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
-            bad("a list of numbers")
-        return [float(v) for v in items]
-    return value
-
-
-def _qos(name: str, depth: int) -> QoSProfile:
-    if name == "sensor_data":
-        return qos_profile_sensor_data
-    if name == "reliable":
-        return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
-                          history=HistoryPolicy.KEEP_LAST, depth=depth)
-    raise StartupError(f"input_qos must be sensor_data or reliable, got {name!r}")
-
-
-class PredictorNode(Node):
-    def __init__(self, **kwargs):
-        super().__init__("driving_intention_predictor", **kwargs)
-        p = {}
+    # ------------------------------------------------------------------ parameters
+    def _declare(self) -> None:
+        """Declare every parameter (read-only ones as such) and take the live ones' changes from here on."""
         for name, (default, desc) in PARAMETERS.items():
             # dynamic typing: a value of the wrong type reaches _typed, which says what is expected
             # (rclpy's own check would end the process with a traceback)
-            self.declare_parameter(name, default, ParameterDescriptor(description=desc, dynamic_typing=True))
-            p[name] = _typed(name, self.get_parameter(name).value, default)
+            ro = name in READ_ONLY
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=desc + (" (read-only: fixed while the node runs)" if ro else " (live: ros2 param set)"),
+                dynamic_typing=True, read_only=ro))
         overrides = getattr(self, "_parameter_overrides", None) or {}
         for old, new in RENAMED.items():
             if old in overrides:
@@ -167,91 +85,117 @@ class PredictorNode(Node):
         if unknown:
             self.get_logger().warning(f"unknown parameter(s) {unknown} ignored (misspelt? the parameters are "
                                       f"those of config/predictor.yaml)")
-        self.map_sub = None
-        self.params = p
-        self._setup(p)
+        raw = {k: self.get_parameter(k).value for k in PARAMETERS}
+        try:
+            self.params = typed_parameters(raw)
+        except StartupError:
+            self.params = raw                  # _configure says what is wrong
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
 
-    # ------------------------------------------------------------------ start-up
-    def _setup(self, p: dict) -> None:
-        for k in ("input_type", "input_topic", "odometry_topic", "output_topic", "frame_id", "input_qos"):
-            if not isinstance(p[k], str) or (p[k] == "" and k != "frame_id"):
-                raise StartupError(f"parameter {k} must be a non-empty string, got {p[k]!r}")
-        if p["input_type"] not in INPUT_TYPES:
-            raise StartupError(f"parameter input_type must be one of {sorted(INPUT_TYPES)}, got {p['input_type']!r}")
+    def _candidate(self, changes: list) -> dict:
+        """The parameter values ``changes`` would make, checked as at start-up (StartupError / ConfigError)."""
+        p = dict(self.params)
+        for prm in changes:
+            if prm.name not in PARAMETERS:
+                continue                           # use_sim_time, qos_overrides.*: rclpy's own
+            if prm.name in READ_ONLY:              # (rclpy refuses these before asking us; kept for safety)
+                raise StartupError(f"parameter {prm.name} is read-only: it cannot change while the node runs")
+            if prm.type_ == Parameter.Type.NOT_SET:
+                raise StartupError(f"parameter {prm.name} cannot be unset")
+            p[prm.name] = _typed(prm.name, prm.value, PARAMETERS[prm.name][0])
+        cfg = check(p)
+        if self.predictor is not None:
+            self.predictor.check_retune(cfg)
+        return p
+
+    def _on_set_parameters(self, changes: list) -> SetParametersResult:
+        try:
+            self._candidate(changes)
+        except (StartupError, ConfigError, TypeError, ValueError) as exc:
+            reason = " ".join(str(exc).split())
+            self.get_logger().warning(f"parameter change refused: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, changes: list) -> None:
+        """Apply accepted changes: the predictor's settings and the node's own from the next cycle."""
+        mine = [c for c in changes if c.name in PARAMETERS]
+        if not mine:
+            return
+        try:
+            p = self._candidate(mine)
+            if self.predictor is not None:
+                self.predictor.retune(check(p))
+            old, self.params = self.params, p
+            if self.configured and p["publish_markers"] != old["publish_markers"]:
+                self._markers(p["publish_markers"])
+            self.get_logger().info("parameters set (from the next cycle): "
+                                   + ", ".join(f"{c.name} = {p[c.name]!r}" for c in mine))
+        except Exception as exc:  # noqa: BLE001 - checked a moment ago; never let a set kill the node
+            self.get_logger().error(f"parameter change could not be applied ({type(exc).__name__}: {exc})")
+
+    # ------------------------------------------------------------------ configure / activate
+    @property
+    def configured(self) -> bool:
+        return self.predictor is not None
+
+    def _new_publisher(self, msg_type, topic, qos_profile):
+        return self.create_publisher(msg_type, topic, qos_profile)
+
+    def _drop_publisher(self, pub) -> None:
+        self.destroy_publisher(pub)
+
+    def _make(self, param, fn, *args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except Exception as exc:  # noqa: BLE001 - e.g. an invalid topic name: one clear line
+            text = " ".join(str(exc).split()) or type(exc).__name__
+            raise StartupError(f"parameter {param} = {self.params[param]!r}: {text}") from None
+
+    def _configure(self) -> None:
+        """Check the parameters, load the model and the lane map, build the predictor, create the
+        publishers. StartupError says what is wrong (nothing is left half made)."""
+        p = self.params = typed_parameters({k: self.get_parameter(k).value for k in PARAMETERS})
+        cfg = check(p)
         model_path = resolve(p["model_file"]) if p["model_file"] else default_model_path()
         try:
-            self.model = load_model(model_path)
+            model = load_model(model_path)
         except ModelError as exc:
             raise StartupError(f"cannot load the model: {exc}") from None
         lane_path = resolve(p["lane_map_file"])
         try:
-            self.lane_map = LaneMap.load(lane_path)
+            lane_map = LaneMap.load(lane_path)
         except LaneMapError as exc:
             raise StartupError(f"cannot load the lane map: {exc}") from None
-        if p["frame_id"] and self.lane_map.frame_id != p["frame_id"]:
+        if p["frame_id"] and lane_map.frame_id != p["frame_id"]:
             raise StartupError(f"parameter frame_id {p['frame_id']!r} differs from the lane map's frame "
-                               f"{self.lane_map.frame_id!r} ({lane_path})")
-        lp = p["log_prior"]
-        if not isinstance(lp, (list, tuple)) or len(lp) != 3:
-            raise StartupError(f"parameter log_prior must be a list of 3 numbers, got {lp!r}")
+                               f"{lane_map.frame_id!r} ({lane_path})")
         try:
-            cfg = OnlineConfig(
-                step_s=float(p["step_s"]), window_steps=int(p["window_steps"]), smooth_s=float(p["smooth_s"]),
-                stale_s=float(p["stale_s"]), min_covered_steps=int(p["min_covered_steps"]),
-                max_gap_s=float(p["max_gap_s"]), max_extrapolation_s=float(p["max_extrapolation_s"]),
-                reorder_allowance_s=float(p["reorder_allowance_s"]), grid_s=float(p["grid_s"]),
-                hysteresis=float(p["hysteresis"]),
-                log_prior=None if all(float(v) == 0.0 for v in lp) else [float(v) for v in lp],
-                max_vehicles=int(p["max_vehicles"]), ood_window_s=float(p["ood_window_s"]),
-                ood_warn_share=float(p["ood_warn_share"]), ood_min_answers=int(p["ood_min_answers"]))
-            self.predictor = OnlinePredictor(self.model, self.lane_map, cfg)
+            predictor = OnlinePredictor(model, lane_map, cfg)
         except (ConfigError, TypeError, ValueError) as exc:
             raise StartupError(f"invalid parameter: {exc}") from None
-        for k in ("marker_period_s", "diagnostics_period_s", "odometry_length", "odometry_width",
-                  "output_rate_hz", "input_latency_s"):
-            v = p[k]
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
-                raise StartupError(f"parameter {k} must be a non-negative number, got {v!r}")
-        if p["odometry_length"] <= 0 or p["odometry_width"] <= 0:
-            raise StartupError("parameters odometry_length / odometry_width must be positive")
-        if not 0.1 <= p["output_rate_hz"] <= 100:
-            raise StartupError(f"parameter output_rate_hz must be in [0.1, 100], got {p['output_rate_hz']!r}")
-        if p["input_latency_s"] > 5.0:
-            raise StartupError(f"parameter input_latency_s must be at most 5 s, got {p['input_latency_s']!r}")
-        self.model_id = self.model.model_id()
-        if p["input_qos_depth"] < 1:
-            raise StartupError(f"parameter input_qos_depth must be a positive integer, got {p['input_qos_depth']!r}")
-        for k in ("markers_topic", "diagnostics_topic"):
-            if p[k] == "":
-                raise StartupError(f"parameter {k} must be a non-empty string")
-        qos = _qos(p["input_qos"], int(p["input_qos_depth"]))
         out_qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50)
-
-        def make(param, fn, *args, **kwargs):
-            try:
-                return fn(*args, **kwargs)
-            except Exception as exc:  # noqa: BLE001 - e.g. an invalid topic name: one clear line
-                text = " ".join(str(exc).split()) or type(exc).__name__
-                raise StartupError(f"parameter {param} = {p[param]!r}: {text}") from None
-
-        self.pub = make("output_topic", self.create_publisher, VehicleIntentionArray, p["output_topic"], out_qos)
-        self.marker_pub = make("markers_topic", self.create_publisher, MarkerArray, p["markers_topic"], 5) \
-            if p["publish_markers"] else None
-        self.diag_pub = make("diagnostics_topic", self.create_publisher, DiagnosticArray, p["diagnostics_topic"], 10)
-        if p["input_type"] == "tracked_vehicles":
-            self.input_topic = p["input_topic"]
-            self.sub = make("input_topic", self.create_subscription, TrackedVehicleArray, self.input_topic,
-                            self._on_array, qos, raw=True)
-        else:
-            self.input_topic = p["odometry_topic"]
-            self.sub = make("odometry_topic", self.create_subscription, Odometry, self.input_topic, self._on_odometry,
-                            qos)
+        made = []
+        try:
+            self.pub = self._make("output_topic", self._new_publisher, VehicleIntentionArray, p["output_topic"],
+                                  out_qos)
+            made.append(self.pub)
+            self.diag_pub = self._make("diagnostics_topic", self._new_publisher, DiagnosticArray,
+                                       p["diagnostics_topic"], 10)
+            made.append(self.diag_pub)
+            self.marker_pub = None
+            if p["publish_markers"]:
+                self.marker_pub = self._make("markers_topic", self._new_publisher, MarkerArray, p["markers_topic"], 5)
+        except StartupError:
+            for pub in made:
+                self._drop_publisher(pub)
+            self.pub = self.diag_pub = None
+            raise
+        self.model, self.lane_map, self.predictor = model, lane_map, predictor
+        self.model_id = model.model_id()
         self.expected_type = INPUT_TYPES[p["input_type"]]
-        if p["lane_map_topic"]:
-            latched = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                                 history=HistoryPolicy.KEEP_LAST, depth=1)
-            self.map_sub = make("lane_map_topic", self.create_subscription, String, p["lane_map_topic"],
-                                self._on_lane_map, latched)
+        self.input_topic = p["input_topic"] if p["input_type"] == "tracked_vehicles" else p["odometry_topic"]
         self._next_cycle = -math.inf          # Odometry input: stamp time of the next cycle
         self._odom_header: Header | None = None
         self._cycle_ms = deque(maxlen=2000)
@@ -264,6 +208,35 @@ class PredictorNode(Node):
         self._answered_at_check = 0
         self._last_header: Header | None = None
         self.answered = 0
+
+    def _markers(self, on: bool) -> None:
+        """publish_markers switched while configured: create or drop the MarkerArray publisher."""
+        if on and self.marker_pub is None:
+            self.marker_pub = self._new_publisher(MarkerArray, self.params["markers_topic"], 5)
+        elif not on and self.marker_pub is not None:
+            self._drop_publisher(self.marker_pub)
+            self.marker_pub = None
+
+    def _activate(self) -> None:
+        """Subscriptions and the publisher-type timer live; logs 'predictor ready'."""
+        p = self.params
+        in_qos = qos(p["input_qos"], int(p["input_qos_depth"]))
+        if p["input_type"] == "tracked_vehicles":
+            self.sub = self._make("input_topic", self.create_subscription, TrackedVehicleArray, self.input_topic,
+                                  self._on_array, in_qos, raw=True)
+        else:
+            self.sub = self._make("odometry_topic", self.create_subscription, Odometry, self.input_topic,
+                                  self._on_odometry, in_qos)
+        if p["lane_map_topic"]:
+            latched = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                                 history=HistoryPolicy.KEEP_LAST, depth=1)
+            try:
+                self.map_sub = self._make("lane_map_topic", self.create_subscription, String, p["lane_map_topic"],
+                                          self._on_lane_map, latched)
+            except StartupError:
+                self.destroy_subscription(self.sub)
+                self.sub = None
+                raise
         self.type_timer = self.create_timer(2.0, self._check_publisher_types)
         self.get_logger().info(
             f"predictor ready: model {self.model_id} ({self.model.kind}, {self.model.feature_set}), lane map "
@@ -273,6 +246,25 @@ class PredictorNode(Node):
         self.get_logger().info(f"model inputs: {mon.ranges.describe()}" if mon.active else
                                "model inputs: the model file records no training ranges; out-of-range input "
                                "cannot be reported (retrain it to record them)")
+
+    def _deactivate(self) -> None:
+        """No more input taken (subscriptions and timer gone); the predictor and its windows are kept."""
+        for s in (self.sub, self.map_sub):
+            if s is not None:
+                self.destroy_subscription(s)
+        self.sub = self.map_sub = None
+        if self.type_timer is not None:
+            self.destroy_timer(self.type_timer)
+            self.type_timer = None
+
+    def _cleanup(self) -> None:
+        """Back to before configure: publishers dropped, model, lane map and windows released."""
+        self._deactivate()
+        for pub in (self.pub, self.diag_pub, self.marker_pub):
+            if pub is not None:
+                self._drop_publisher(pub)
+        self.pub = self.diag_pub = self.marker_pub = None
+        self.predictor = None
 
     # ------------------------------------------------------------------ input
     def _on_lane_map(self, msg: String) -> None:
@@ -543,87 +535,22 @@ def _due(last: float, stamp: float, period: float) -> bool:
     return not math.isfinite(last) or stamp - last >= period or stamp < last - period
 
 
-def params_file_problem(argv: list) -> str | None:
-    """What is wrong with a ``--params-file`` of the command line that rcl would accept silently (a file
-    that is valid YAML but holds no ``ros__parameters`` mapping at all); None when nothing is."""
-    import yaml
-    from pathlib import Path
 
-    def has_params(d, depth=0) -> bool:
-        return isinstance(d, dict) and depth < 16 and any(
-            (k == "ros__parameters" and isinstance(v, dict)) or has_params(v, depth + 1) for k, v in d.items())
+class PredictorNode(PredictorShell, Node):
+    """The plain predictor node (``ros2 run driving_intention predictor``): configured and active from
+    its constructor; StartupError when a parameter, the model or the lane map is wrong."""
 
-    for f in [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]:
-        try:
-            d = yaml.safe_load(Path(f).read_text())
-        except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):
-            continue                        # rcl reports these itself, with the place
-        if not isinstance(d, dict):
-            return f"parameters file {f}: expected a mapping '<node name or /**>: ros__parameters: ...', got " \
-                   f"{type(d).__name__}"
-        if not has_params(d):
-            return f"parameters file {f}: holds no 'ros__parameters' mapping (nothing would be set)"
-    return None
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare()
+        self._configure()
+        self._activate()
 
 
 def main(argv=None) -> int:
-    argv = sys.argv if argv is None else argv
-    problem = ros_env.startup_problem()
-    if problem:
-        print(f"predictor: refusing to start: {problem}", file=sys.stderr)
-        return 2
-    problem = params_file_problem(list(argv))
-    if problem:
-        print(f"predictor: start-up failed: {problem}", file=sys.stderr)
-        return 2
-    limit_blas_threads(1)
-    try:
-        rclpy.init(args=argv)
-    except Exception as exc:  # noqa: BLE001 - e.g. an unparsable --params-file: one line, no traceback
-        text = " ".join(str(exc).split())
-        print(f"predictor: start-up failed: cannot initialise ROS (arguments / parameters file): {text}",
-              file=sys.stderr)
-        return 2
-    node = None
-    stop = {"sig": None}
-
-    def on_term(signum, frame):
-        stop["sig"] = signum
-        rclpy.try_shutdown()
-
-    signal.signal(signal.SIGTERM, on_term)
-    code = 0
-    try:
-        try:
-            node = PredictorNode()
-        except (StartupError, KeyboardInterrupt, ExternalShutdownException):
-            raise
-        except Exception as exc:  # noqa: BLE001 - a start-up problem nobody foresaw: say so, exit 2
-            raise StartupError(f"unexpected {type(exc).__name__}: {exc}\n{traceback.format_exc()}") from None
-        gc.collect()
-        gc.freeze()        # the model, map and ROS objects of start-up: out of every later collection
-        try:
-            if stop["sig"] is None:
-                rclpy.spin(node)
-        except Exception:  # noqa: BLE001 - a SIGTERM just before spinning began leaves a shut-down context
-            if stop["sig"] is None:
-                raise
-    except StartupError as exc:
-        print(f"predictor: start-up failed: {exc}", file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            text = f"shutting down after {node.answered} answered messages"
-            if rclpy.ok():
-                node.get_logger().info(text)
-            else:  # the context is already shut down (SIGINT / SIGTERM): rosout is gone
-                print(f"[predictor] {text}", file=sys.stderr)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run(PredictorNode, argv, "predictor")
 
 
 if __name__ == "__main__":
+    import sys
     sys.exit(main())
