@@ -17,6 +17,9 @@ Each benchmark prints its figures and they all go into one JSON (with the machin
 ``memory``      the node's RSS before traffic and with 200 vehicles tracked, and per vehicle.
 ``training``    wall time to train the default model on all shared data.
 ``replay``      offline evaluation and live replay speed as multiples of real time.
+``startup``     wall time from starting the installed ``predictor`` executable to its "predictor ready"
+                line (target: under 3 s), and from SIGTERM to its exit; the same for
+                ``predictor_lifecycle`` driven through configure and activate over DDS.
 
 Every ROS process gets its environment from ros_env (loopback only, its own domain id).
 """
@@ -348,7 +351,72 @@ def bench_replay(quick: bool, tmp: Path) -> dict:
     return out
 
 
-BENCHES = ("scoring", "node_cycle", "e2e", "training", "replay")
+def bench_startup(quick: bool) -> dict:
+    import signal
+    import uuid
+
+    from . import ros_env
+    domain = ros_env.apply()
+    import rclpy
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    from .ros.launcher import RosProcess
+
+    runs = 3 if quick else 10
+    ns = f"/bench{os.getpid()}"
+    params = {"input_topic": f"{ns}/in", "output_topic": f"{ns}/out", "markers_topic": f"{ns}/markers",
+              "diagnostics_topic": f"{ns}/diag", "lane_map_topic": ""}
+    ready, stop, lc_up, lc_stop = [], [], [], []
+    for _ in range(runs):
+        p = RosProcess("predictor", params, domain_id=domain)
+        t0 = time.monotonic()
+        p.start()
+        p.wait_for("predictor ready", timeout=60)
+        ready.append(time.monotonic() - t0)
+        t1 = time.monotonic()
+        p.stop(sig=signal.SIGTERM)
+        stop.append(time.monotonic() - t1)
+    rclpy.init()
+    cli = rclpy.create_node(f"bench_startup_{os.getpid()}")
+    try:
+        for _ in range(runs):
+            name = "pred_" + uuid.uuid4().hex[:8]
+            p = RosProcess("predictor_lifecycle", params, domain_id=domain, extra_args=["-r", f"__node:={name}"])
+            t0 = time.monotonic()
+            p.start()
+            srv = cli.create_client(ChangeState, f"/{name}/change_state")
+            srv.wait_for_service(timeout_sec=60)
+            for tid in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+                fut = srv.call_async(ChangeState.Request(transition=Transition(id=tid)))
+                rclpy.spin_until_future_complete(cli, fut, timeout_sec=60)
+                if not (fut.done() and fut.result().success):
+                    raise RuntimeError(f"lifecycle transition {tid} failed: {p.log()[-1000:]}")
+            lc_up.append(time.monotonic() - t0)
+            cli.destroy_client(srv)
+            t1 = time.monotonic()
+            p.stop(sig=signal.SIGTERM)
+            lc_stop.append(time.monotonic() - t1)
+    finally:
+        cli.destroy_node()
+        rclpy.try_shutdown()
+
+    def fig(v):
+        return {"median_s": round(float(np.median(v)), 3), "max_s": round(float(np.max(v)), 3), "runs": len(v)}
+    out = {"predictor_ready": fig(ready), "predictor_sigterm_exit": fig(stop),
+           "lifecycle_start_configure_activate": fig(lc_up), "lifecycle_sigterm_exit": fig(lc_stop),
+           "target_ready_s": 3.0}
+    print(f"startup  predictor: start -> 'predictor ready' median {out['predictor_ready']['median_s']:.2f} s, max "
+          f"{out['predictor_ready']['max_s']:.2f} s (target < 3 s); SIGTERM -> exit median "
+          f"{out['predictor_sigterm_exit']['median_s']:.2f} s", flush=True)
+    print(f"startup  predictor_lifecycle: start + configure + activate median "
+          f"{out['lifecycle_start_configure_activate']['median_s']:.2f} s, max "
+          f"{out['lifecycle_start_configure_activate']['max_s']:.2f} s; SIGTERM -> exit median "
+          f"{out['lifecycle_sigterm_exit']['median_s']:.2f} s", flush=True)
+    return out
+
+
+BENCHES = ("scoring", "node_cycle", "e2e", "training", "replay", "startup")
 
 
 def cmd_bench(a) -> int:
@@ -376,6 +444,8 @@ def cmd_bench(a) -> int:
             res["replay"] = r
             res["replay_x_realtime"] = r.get("replay_x_realtime")
             res["offline_x_realtime"] = r.get("offline_x_realtime")
+        if "startup" in only:
+            res["startup"] = bench_startup(a.quick)
     res["seconds"] = round(time.time() - t0, 1)
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(res, indent=1))

@@ -265,17 +265,17 @@ def test_readme_parameter_table_is_the_declared_parameters():
     """README's parameter table lists every parameter with the code's default and description."""
     import json
     import re
-    from driving_intention.ros.node import PARAMETERS
+    from driving_intention.ros.parameters import PARAMETERS, READ_ONLY
     text = (REPO / "README.md").read_text()
     section = text.split("### Parameters", 1)[1].split("\n### ", 1)[0]
     rows = {}
     for line in section.splitlines():
-        m = re.match(r"\| `(\w+)` \| `(.*)` \| (.*) \|$", line)
+        m = re.match(r"\| `(\w+)` \| `(.*)` \| (live|read-only) \| (.*) \|$", line)
         if m:
-            rows[m.group(1)] = (m.group(2), m.group(3))
+            rows[m.group(1)] = (m.group(2), m.group(3), m.group(4))
     assert set(rows) == set(PARAMETERS)
     for name, (default, desc) in PARAMETERS.items():
-        assert rows[name] == (json.dumps(default), desc), name
+        assert rows[name] == (json.dumps(default), "read-only" if name in READ_ONLY else "live", desc), name
 
 
 @pytest.mark.parametrize("speed,expect", [(12.0, False), (36.0, True)])

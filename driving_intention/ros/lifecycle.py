@@ -30,7 +30,27 @@ class LifecyclePredictorNode(PredictorShell, LifecycleNode):
         super().__init__(NODE_NAME, **kwargs)
         self._active = False
         self._declare()
+        self._guard_change_state()
         self.get_logger().info("predictor (lifecycle) unconfigured: waiting for the configure transition")
+
+    def _guard_change_state(self) -> None:
+        """rclpy's change_state service raises on a transition the current state does not offer (activate
+        while unconfigured), which would end the process; answer it with success = false instead."""
+        srv = getattr(self, "_service_change_state", None)
+        if srv is None:
+            return
+        inner = srv.callback
+
+        def guarded(request, response):
+            try:
+                return inner(request, response)
+            except Exception as exc:  # noqa: BLE001 - a caller's mistake must not end the node
+                label = self._state_machine.current_state[1]
+                self.get_logger().warning(f"transition {request.transition.id} {request.transition.label!r} "
+                                          f"refused in state {label}: {' '.join(str(exc).split())}")
+                response.success = False
+                return response
+        srv.callback = guarded
 
     # publishers are lifecycle publishers: they publish only while the node is active
     def _new_publisher(self, msg_type, topic, qos_profile):
