@@ -16,8 +16,21 @@ returns, per point:
 * ``s``: arc length along the lane's centre line.
 
 Maps come from CommonRoad lanelets (datasets/commonroad.py), from the NGSIM 12 ft lane rule
-(`ngsim_lane_map`), from SUMO networks, or from the documented YAML format (`LaneMap.load`,
-`LaneMap.to_yaml`; see config/lanes/README.md).
+(`ngsim_lane_map`), from SUMO networks, from Lanelet2 ``.osm`` files (lanelet2_map.py) or from the
+documented YAML format (`LaneMap.load`, `LaneMap.to_yaml`; see config/lanes/README.md).
+
+Map defects are repaired or isolated, whatever the source (`LaneMap.__init__`):
+
+* repaired, with one note per lane in ``LaneMap.repairs`` naming what changed: repeated consecutive
+  points (removed), a bound folding back by less than `FOLD_REPAIR_M` (the fold's tip removed), a
+  neighbour link given on one side only (the reverse link added when the two lines meet), links to a
+  lane that was left out (removed);
+* left out, with the reason in ``LaneMap.dropped``: a lane whose geometry cannot be repaired (a deeper
+  fold, bounds crossing, swapped or reversed bounds, zero width or length, non-finite coordinates, fewer
+  than 2 points). A vehicle there is off the map;
+* refused (LaneMapError): what is not a lane map at all -- wrong types or fields, repeated ids, links
+  to lanes the file does not have, coordinates beyond `MAX_MAP_M` (wrong units), a degenerate grid, or
+  no lane left.
 """
 from __future__ import annotations
 
@@ -26,6 +39,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -40,10 +54,27 @@ MAX_MAP_M = 1e8              # |coordinate| of a lane map point (a larger one is
 MAX_QUERY_M = 1e15           # query points beyond this are off every map (and off the integer grid)
 MAX_GRID_CELLS = 5_000_000   # grid cells the quads may cover (a bigger index is a degenerate map, not a road)
 CROSSING_TOL_M = 0.05        # bounds that cross each other by less than this are taken as touching
+FOLD_REPAIR_M = 0.5          # a bound folding back by less than this is repaired (its tip removed); deeper: left out
+NEIGHBOUR_MEET_M = 0.5       # a one-sided neighbour link is completed when the two lines lie this close (median)
 
 
 class LaneMapError(ValueError):
-    """A lane map that cannot be used (missing fields, wrong types, degenerate geometry)."""
+    """A lane map that cannot be used (missing fields, wrong types, no usable lane, absurd coordinates)."""
+
+
+class LaneDefect(LaneMapError):
+    """A defect of one lane that the lane cannot be repaired from: the lane is left out of the map
+    (`LaneMap.dropped`), the other lanes are kept. The message does not name the lane."""
+
+
+class MapNote(NamedTuple):
+    """One lane's repairs or the reason it was left out (``lane_id`` empty: a note about the file)."""
+
+    lane_id: str
+    text: str
+
+    def __str__(self) -> str:
+        return f"lane {self.lane_id!r}: {self.text}" if self.lane_id else self.text
 
 
 @dataclass
@@ -72,7 +103,10 @@ class Location:
         return self.lane >= 0
 
 
-def _polyline(name: str, value, lane_id: str) -> np.ndarray:
+def _polyline(name: str, value, lane_id: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """A bound as an (n, 2) array without repeated consecutive points, the indices its points had in
+    the input, and the notes of what was removed. LaneMapError for what is not a list of points or lies
+    beyond MAX_MAP_M (the whole file is wrong), LaneDefect for a bound the lane cannot be used with."""
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -80,10 +114,10 @@ def _polyline(name: str, value, lane_id: str) -> np.ndarray:
     if a.ndim != 2 or a.shape[1] != 2:
         raise LaneMapError(f"lane {lane_id!r}: {name} must be a list of [x, y] points, got shape {a.shape}")
     if a.shape[0] < 2:
-        raise LaneMapError(f"lane {lane_id!r}: {name} needs at least 2 points, got {a.shape[0]}")
+        raise LaneDefect(f"its {name} needs at least 2 points, got {a.shape[0]}")
     if not np.all(np.isfinite(a)):
         k = int(np.flatnonzero(~np.all(np.isfinite(a), axis=1))[0])
-        raise LaneMapError(f"lane {lane_id!r}: {name} has non-finite coordinates (point {k}: {a[k].tolist()})")
+        raise LaneDefect(f"its {name} has non-finite coordinates (point {k}: {a[k].tolist()})")
     if np.any(np.abs(a) > MAX_MAP_M):
         k = int(np.flatnonzero(np.any(np.abs(a) > MAX_MAP_M, axis=1))[0])
         raise LaneMapError(f"lane {lane_id!r}: {name} point {k} {a[k].tolist()} is beyond +-{MAX_MAP_M:g} m "
@@ -91,10 +125,64 @@ def _polyline(name: str, value, lane_id: str) -> np.ndarray:
     # drop consecutive duplicates (common in OSM-derived maps)
     keep = np.ones(len(a), bool)
     keep[1:] = np.any(np.abs(np.diff(a, axis=0)) > 1e-9, axis=1)
+    notes = []
+    if not keep.all():
+        n = int((~keep).sum())
+        notes.append(f"{name}: {n} repeated point{'s' if n > 1 else ''} removed")
+    orig = np.flatnonzero(keep)
     a = a[keep]
     if a.shape[0] < 2:
-        raise LaneMapError(f"lane {lane_id!r}: {name} has zero length")
-    return a
+        raise LaneDefect(f"its {name} has zero length")
+    return a, orig, notes
+
+
+def _pt(p) -> list[float]:
+    """A point for a message (millimetres)."""
+    return [round(float(v), 3) for v in p]
+
+
+def _first_fold(b: np.ndarray):
+    """The first place where the bound ``b`` folds back on itself: (segment before, segment after) among
+    the segments longer than 0.1 m that turn by more than 150 degrees, else None."""
+    seg = np.diff(b, axis=0)
+    slen = np.hypot(seg[:, 0], seg[:, 1])
+    use = np.flatnonzero(slen > 0.1)              # tiny segments are noise, their direction means nothing
+    if use.size < 2:
+        return None
+    u = seg[use] / slen[use, None]
+    turn = np.einsum("ij,ij->i", u[:-1], u[1:])
+    bad = turn < math.cos(math.radians(150))
+    if not bad.any():
+        return None
+    j = int(np.argmax(bad))
+    return int(use[j]), int(use[j + 1]), float(min(slen[use[j]], slen[use[j + 1]]))
+
+
+def _repair_folds(name: str, b: np.ndarray, orig: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Remove the tips of folds shallower than FOLD_REPAIR_M (the points between the segment going
+    forward and the one coming back); LaneDefect for a deeper fold."""
+    notes = []
+    for _ in range(len(b)):
+        fold = _first_fold(b)
+        if fold is None:
+            break
+        s_in, s_out, depth = fold
+        k = s_out                                  # the point the bound turns back at (as reported before)
+        if depth >= FOLD_REPAIR_M:
+            raise LaneDefect(f"its {name} folds back on itself at point {int(orig[k])} {_pt(b[k])} "
+                             f"(by {depth:.2f} m; at most {FOLD_REPAIR_M:g} m are repaired)")
+        tip = np.arange(s_in + 1, s_out + 1)       # the fold's tip: the end of s_in up to the start of s_out
+        notes.append(f"{name}: a {depth:.2f} m fold-back at point {int(orig[k])} {_pt(b[k])} removed "
+                     f"({tip.size} point{'s' if tip.size > 1 else ''})")
+        b = np.delete(b, tip, axis=0)
+        orig = np.delete(orig, tip)
+    else:
+        fold = _first_fold(b)
+        if fold is not None:
+            raise LaneDefect(f"its {name} folds back on itself at point {int(orig[fold[1]])}")
+    if len(b) < 2:
+        raise LaneDefect(f"its {name} has zero length once its fold-backs are removed")
+    return b, notes
 
 
 def _resample_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -148,24 +236,9 @@ def _first_crossing(poly: np.ndarray, tol: float = CROSSING_TOL_M, block: int = 
     return None
 
 
-def _check_lane_outline(lane_id: str, left: np.ndarray, right: np.ndarray) -> None:
-    """Degenerate lane geometry that the quads would silently turn into wrong answers."""
-    dl, dr = left[-1] - left[0], right[-1] - right[0]
-    nl, nr = np.hypot(*dl), np.hypot(*dr)
-    if nl > 1e-6 and nr > 1e-6 and float(dl @ dr) < -0.5 * nl * nr:
-        raise LaneMapError(f"lane {lane_id!r}: its left and right bounds run in opposite directions (one of them "
-                           "is reversed)")
-    for name, b in (("left", left), ("right", right)):
-        seg = np.diff(b, axis=0)
-        slen = np.hypot(seg[:, 0], seg[:, 1])
-        use = np.flatnonzero(slen > 0.1)              # tiny segments are noise, their direction means nothing
-        if use.size > 1:
-            u = seg[use] / slen[use, None]
-            turn = np.einsum("ij,ij->i", u[:-1], u[1:])
-            if np.any(turn < math.cos(math.radians(150))):
-                k = int(use[1:][np.argmax(turn < math.cos(math.radians(150)))])
-                raise LaneMapError(f"lane {lane_id!r}: its {name} bound folds back on itself at point {k} "
-                                   f"{b[k].tolist()}")
+def _check_lane_outline(left: np.ndarray, right: np.ndarray) -> None:
+    """Degenerate lane geometry that the quads would silently turn into wrong answers (LaneDefect); the
+    bounds are already free of repeated points and fold-backs (_polyline, _repair_folds)."""
     outline = np.concatenate([left, right[::-1]])
     hit = _first_crossing(outline)
     if hit is not None:
@@ -173,68 +246,183 @@ def _check_lane_outline(lane_id: str, left: np.ndarray, right: np.ndarray) -> No
         def where(k):
             return f"left bound segment {k}" if k < nl_pts - 1 else (
                 f"right bound segment {len(outline) - 2 - k}" if nl_pts - 1 < k < len(outline) - 1 else "its end")
-        raise LaneMapError(f"lane {lane_id!r}: the lane outline intersects itself ({where(hit[0])} crosses "
-                           f"{where(hit[1])}): bounds crossing each other or a bound folding back")
+        raise LaneDefect(f"the lane outline intersects itself ({where(hit[0])} crosses {where(hit[1])}): bounds "
+                         "crossing each other or a bound folding back")
+    # what the quads need: a width, the left bound on the left, a length
+    lp, rp = _resample_pair(left, right)
+    centre = 0.5 * (lp + rp)
+    clen = np.hypot(*np.diff(centre, axis=0).T)
+    if np.all(np.hypot(*(lp - rp).T) < 0.1):
+        raise LaneDefect("left and right bounds coincide (width < 0.1 m)")
+    d = np.diff(centre, axis=0)
+    side = _cross(d[:, 0], d[:, 1], (lp - centre)[:-1, 0], (lp - centre)[:-1, 1])
+    if np.sum(side) < 0:
+        raise LaneDefect("the left bound lies to the right of the driving direction (bounds swapped or polyline "
+                         "reversed)")
+    if not np.any(clen >= 1e-6):
+        raise LaneDefect("zero length (its centre line is shorter than 1 um)")
+
+
+def _lane_geometry(lane_id: str, left_in, right_in) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """A lane's bounds, repaired where they can be (and the notes of what changed); LaneDefect when the
+    lane cannot be used, LaneMapError when the file is wrong."""
+    left, lo, notes = _polyline("left bound", left_in, lane_id)
+    right, ro, more = _polyline("right bound", right_in, lane_id)
+    notes += more
+    dl, dr = left[-1] - left[0], right[-1] - right[0]
+    nl, nr = np.hypot(*dl), np.hypot(*dr)
+    if nl > 1e-6 and nr > 1e-6 and float(dl @ dr) < -0.5 * nl * nr:   # a reversed bound is not to be repaired
+        raise LaneDefect("its left and right bounds run in opposite directions (one of them is reversed)")
+    left, more = _repair_folds("left bound", left, lo)
+    notes += more
+    right, more = _repair_folds("right bound", right, ro)
+    notes += more
+    _check_lane_outline(left, right)
+    return left, right, notes
+
+
+def _to_polyline(p: np.ndarray, q: np.ndarray, block: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of each point of ``p`` to the polyline ``q``, and whether its foot lies within ``q``
+    (not before its start or after its end)."""
+    a, e = q[:-1], np.diff(q, axis=0)
+    l2 = np.maximum(np.einsum("ij,ij->i", e, e), 1e-18)
+    dist = np.empty(len(p))
+    inside = np.empty(len(p), bool)
+    for s in range(0, len(p), block):
+        pts = p[s:s + block]
+        t = np.einsum("pij,ij->pi", pts[:, None, :] - a[None], e) / l2[None]
+        foot = a[None] + np.clip(t, 0.0, 1.0)[..., None] * e[None]
+        d = np.hypot(*(pts[:, None, :] - foot).transpose(2, 0, 1))
+        k = np.argmin(d, axis=1)
+        r = np.arange(len(pts))
+        dist[s:s + block] = d[r, k]
+        tk = t[r, k]
+        inside[s:s + block] = ~(((k == 0) & (tk < -1e-9)) | ((k == len(a) - 1) & (tk > 1 + 1e-9)))
+    return dist, inside
+
+
+def _lines_meet(p: np.ndarray, q: np.ndarray) -> tuple[bool, str]:
+    """Do two lane lines run together (the left line of one lane and the right line of its neighbour)?
+    Their common stretch (points whose foot lies within the other line) must hold at least 2 points, the
+    median distance there be at most NEIGHBOUR_MEET_M and both run the same way."""
+    dp, dq = p[-1] - p[0], q[-1] - q[0]
+    if float(dp @ dq) <= 0:
+        return False, "they run in opposite directions"
+    d1, in1 = _to_polyline(p, q)
+    d2, in2 = _to_polyline(q, p)
+    d = np.r_[d1[in1], d2[in2]]
+    if d.size < 2:
+        return False, "they have no common stretch"
+    med = float(np.median(d))
+    if med > NEIGHBOUR_MEET_M:
+        return False, f"they lie {med:.2f} m apart"
+    return True, f"{med:.2f} m apart"
 
 
 class LaneMap:
     """Lanes plus a grid index of their quads; see the module docstring for the queries."""
 
     def __init__(self, lanes: list[Lane], frame_id: str = "map", name: str = "",
-                 cell_size: float = 25.0, tolerance: float = 0.5):
+                 cell_size: float = 25.0, tolerance: float = 0.5,
+                 source_repairs: dict[str, list[str]] | None = None, source_dropped: list | None = None):
+        """``source_repairs`` / ``source_dropped``: what the reader of a file already changed per lane /
+        left out (merged into `repairs` / `dropped`). Raises LaneMapError for a file that is not a lane
+        map or keeps no lane; see the module docstring for what is repaired and what is left out."""
         if not lanes:
             raise LaneMapError("a lane map needs at least one lane")
         self.frame_id = str(frame_id)
         self.name = str(name)
         self.tolerance = float(tolerance)
-        self.lanes: list[Lane] = []
         ids = [str(l.lane_id) for l in lanes]
         if len(set(ids)) != len(ids):
             dup = sorted({i for i in ids if ids.count(i) > 1})
             raise LaneMapError(f"repeated lane ids: {dup}")
-        self.index = {lid: i for i, lid in enumerate(ids)}
-        for lane in lanes:
-            lid = str(lane.lane_id)
-            left = _polyline("left bound", lane.left, lid)
-            right = _polyline("right bound", lane.right, lid)
-            _check_lane_outline(lid, left, right)
+        given = set(ids)
+        for lane, lid in zip(lanes, ids):       # links to lanes the file does not have: a broken file
             for ref_name in ("left_neighbour", "right_neighbour"):
                 ref = getattr(lane, ref_name)
-                if ref is not None and str(ref) not in self.index:
+                if ref is not None and str(ref) not in given:
                     raise LaneMapError(f"lane {lid!r}: {ref_name} {ref!r} is not a lane of the map")
                 if ref is not None and str(ref) == lid:
                     raise LaneMapError(f"lane {lid!r}: {ref_name} is the lane itself")
             for ref in list(lane.successors) + list(lane.predecessors):
-                if str(ref) not in self.index:
+                if str(ref) not in given:
                     raise LaneMapError(f"lane {lid!r}: successor/predecessor {ref!r} is not a lane of the map")
-            self.lanes.append(Lane(
-                lid, left, right,
-                None if lane.left_neighbour is None else str(lane.left_neighbour),
-                None if lane.right_neighbour is None else str(lane.right_neighbour),
-                [str(s) for s in lane.successors], [str(p) for p in lane.predecessors]))
+        notes = {lid: list((source_repairs or {}).get(lid, [])) for lid in ids}
+        self.dropped: list[MapNote] = [d if isinstance(d, MapNote) else MapNote("", str(d))
+                                       for d in (source_dropped or [])]
+        kept: list[Lane] = []
+        for lane, lid in zip(lanes, ids):
+            try:
+                left, right, fixed = _lane_geometry(lid, lane.left, lane.right)
+            except LaneDefect as exc:
+                self.dropped.append(MapNote(lid, f"left out: {'; '.join([str(exc)] + notes[lid])}"))
+                continue
+            notes[lid] += fixed
+            kept.append(Lane(lid, left, right,
+                             None if lane.left_neighbour is None else str(lane.left_neighbour),
+                             None if lane.right_neighbour is None else str(lane.right_neighbour),
+                             [str(x) for x in lane.successors], [str(x) for x in lane.predecessors]))
+        if not kept:
+            first = sorted(self.dropped, key=lambda d: d.lane_id == "")     # the lanes' own reasons first
+            shown = "; ".join(str(d) for d in first[:5])
+            more = f" (and {len(self.dropped) - 5} more)" if len(self.dropped) > 5 else ""
+            raise LaneMapError(f"no usable lane: all {len(lanes)} lanes have defects: {shown}{more}")
+        self.index = {l.lane_id: i for i, l in enumerate(kept)}
+        self.lanes = kept
+        self._link_repairs(notes)
+        self.repairs: list[MapNote] = [MapNote(lid, "repaired: " + "; ".join(notes[lid]))
+                                       for lid in ids if lid in self.index and notes[lid]]
         self._build_quads()
         self._build_grid(float(cell_size))
         self._build_relations()
 
+    def _link_repairs(self, notes: dict[str, list[str]]) -> None:
+        """Links to lanes left out are removed; a neighbour link given on one side only is completed when
+        the two lane lines meet (NEIGHBOUR_MEET_M), else kept one-sided."""
+        idx = self.index
+        for lane in self.lanes:
+            for ref_name, what in (("left_neighbour", "left neighbour"), ("right_neighbour", "right neighbour")):
+                ref = getattr(lane, ref_name)
+                if ref is not None and ref not in idx:
+                    notes[lane.lane_id].append(f"{what} {ref!r} removed (that lane is left out)")
+                    setattr(lane, ref_name, None)
+            for attr, what in (("successors", "successor"), ("predecessors", "predecessor")):
+                refs = getattr(lane, attr)
+                gone = [r for r in refs if r not in idx]
+                if gone:
+                    notes[lane.lane_id].append(f"{what}{'s' if len(gone) > 1 else ''} {', '.join(map(repr, gone))} "
+                                               "removed (left out)")
+                    setattr(lane, attr, [r for r in refs if r in idx])
+        for lane in self.lanes:   # neighbour links are often given on one side only
+            for ref_name, back_name, mine, theirs, side, other in (
+                    ("left_neighbour", "right_neighbour", "left", "right", "left", "right"),
+                    ("right_neighbour", "left_neighbour", "right", "left", "right", "left")):
+                ref = getattr(lane, ref_name)
+                if ref is None:
+                    continue
+                nb = self.lanes[idx[ref]]
+                back = getattr(nb, back_name)
+                if back is not None:
+                    continue          # linked back (or to another lane: kept as given)
+                ok, how = _lines_meet(getattr(lane, mine), getattr(nb, theirs))
+                if ok:
+                    setattr(nb, back_name, lane.lane_id)
+                    notes[ref].append(f"{other} neighbour {lane.lane_id!r} added (that lane names this one as its "
+                                      f"{side} neighbour; their lines meet, {how})")
+                else:
+                    notes[lane.lane_id].append(f"{side} neighbour {ref!r} does not name this lane as its {other} "
+                                               f"neighbour and their lines do not meet ({how}): the link stays "
+                                               "one-sided")
+
     # ------------------------------------------------------------------ construction
     def _build_quads(self) -> None:
         L0, L1, R0, R1, lane_of, s0, seg_len = [], [], [], [], [], [], []
-        for li, lane in enumerate(self.lanes):
+        for li, lane in enumerate(self.lanes):      # the lanes' geometry is checked (_lane_geometry)
             left, right = _resample_pair(lane.left, lane.right)
             centre = 0.5 * (left + right)
             clen = np.hypot(*np.diff(centre, axis=0).T)
-            width = np.hypot(*(left - right).T)
-            if np.all(width < 0.1):
-                raise LaneMapError(f"lane {lane.lane_id!r}: left and right bounds coincide (width < 0.1 m)")
-            # orientation check: the left bound must lie to the left of the driving direction
-            d = np.diff(centre, axis=0)
-            side = _cross(d[:, 0], d[:, 1], (left - centre)[:-1, 0], (left - centre)[:-1, 1])
-            if np.sum(side) < 0:
-                raise LaneMapError(f"lane {lane.lane_id!r}: the left bound lies to the right of the driving "
-                                   "direction (bounds swapped or polyline reversed)")
             cum = np.r_[0.0, np.cumsum(clen)]
-            if not np.any(clen >= 1e-6):
-                raise LaneMapError(f"lane {lane.lane_id!r}: zero length (its centre line is shorter than 1 um)")
             for i in range(len(left) - 1):
                 if clen[i] < 1e-6:
                     continue
@@ -296,13 +484,9 @@ class LaneMap:
                 pred[b].add(a)
             for b in list(pred[a]):
                 succ[b].add(a)
+        # (one-sided neighbour links are completed in _link_repairs, where the geometry agrees)
         left = [idx.get(l.left_neighbour) if l.left_neighbour else None for l in self.lanes]
         right = [idx.get(l.right_neighbour) if l.right_neighbour else None for l in self.lanes]
-        for a in range(n):  # neighbour links are often one-sided too
-            if left[a] is not None and right[left[a]] is None:
-                right[left[a]] = a
-            if right[a] is not None and left[right[a]] is None:
-                left[right[a]] = a
         self.left_index = np.array([-1 if v is None else v for v in left], dtype=np.int64)
         self.right_index = np.array([-1 if v is None else v for v in right], dtype=np.int64)
         rel = np.zeros((n, n), dtype=np.int8)
@@ -476,13 +660,18 @@ class LaneMap:
             raise LaneMapError(f"{source}: {exc}") from None
 
     @classmethod
-    def load(cls, path: str | Path) -> "LaneMap":
-        """Load a lane map file (YAML or JSON in the documented format)."""
+    def load(cls, path: str | Path, origin: tuple[float, float] | None = None) -> "LaneMap":
+        """Load a lane map file: YAML or JSON in the documented format, or a Lanelet2 map (``.osm``,
+        lanelet2_map.read_lanelet2) projected with the UTM projector of ``origin`` = (latitude, longitude),
+        which such a map needs (YAML / JSON ignore it)."""
         import yaml
 
         path = Path(path)
         if not path.is_file():
             raise LaneMapError(f"lane map file not found: {path}")
+        if path.suffix.lower() == ".osm":
+            from .lanelet2_map import read_lanelet2
+            return read_lanelet2(path, origin)
         try:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as exc:
@@ -494,6 +683,10 @@ class LaneMap:
         except RecursionError:
             raise LaneMapError(f"{path}: not valid YAML/JSON (nested too deeply)") from None
         return cls.from_dict(d, source=str(path))
+
+    def notes(self) -> list[MapNote]:
+        """Every repair and every lane left out (one note per lane; what the node logs at start-up)."""
+        return list(self.repairs) + list(self.dropped)
 
     def digest(self) -> str:
         """Short content hash (geometry and topology), to tie models / bags to a map."""
