@@ -7,6 +7,8 @@
     model_file: ""
     # lane map (YAML/JSON), absolute or relative to config/
     lane_map_file: "lanes/us101_ngsim_12ft.yaml"
+    # [latitude, longitude] of the UTM projection origin of a Lanelet2 lane_map_file (.osm); the map frame is that projection's local metric frame (docs/lanelet2.md); [0.0, 0.0] = not set, which an .osm map refuses; YAML/JSON maps ignore it
+    lanelet2_origin: [0.0, 0.0]
     # tracked_vehicles (TrackedVehicleArray) or odometry (nav_msgs/Odometry)
     input_type: "tracked_vehicles"
     # topic of TrackedVehicleArray input
@@ -59,6 +61,12 @@
     output_rate_hz: 10.0
     # Odometry input: a cycle's time is the newest stamp seen minus this (messages may arrive this late and still be interpolated) [s]
     input_latency_s: 0.1
+    # fill VehicleIntention.paths: a predicted path per intention the lane topology allows
+    publish_paths: true
+    # predicted paths reach this far ahead of the window end [s]
+    path_horizon_s: 5.0
+    # time between the poses of a predicted path [s]
+    path_step_s: 0.5
     # publish the MarkerArray
     publish_markers: true
     # at most one MarkerArray per this much stamp time [s]

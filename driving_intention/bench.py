@@ -156,69 +156,87 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     from .lanes import LaneMap
     from .models import load_model
     from .legacy.exact_hit_online import OnlinePredictor as PreviousPredictor
-    from .online import OnlinePredictor, limit_blas_threads
+    from .online import OnlineConfig, OnlinePredictor, limit_blas_threads
     from .paths import config_file, default_model_path, portable_model_path
     from builtin_interfaces.msg import Time
     from rclpy.serialization import serialize_message
 
     from .ros.cdr import decode_tracked_array
+    from .ros.cdr_answer import encode_answer
     from .ros.convert import answer_to_msg
 
     blas = limit_blas_threads(1)             # as the node does
     lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
-    # side by side, message by message in rotating order: the default and the portable model (the
-    # same HMMs and evidence without v, MLP members and context: what the decision costs), and the
-    # default model on the previous cycle (legacy/exact_hit_online.py: exact-hit windows, before the
-    # resampled windows of issue 16)
-    models = {"default": load_model(default_model_path()), "portable": load_model(portable_model_path())}
-    models["previous"] = models["default"]
-    # and the default without its recorded input ranges: what the input monitor costs (issue 17)
     import dataclasses
-    d = models["default"]
-    models["no_monitor"] = dataclasses.replace(d, meta={k: v for k, v in d.meta.items() if k != "input_ranges"})
+    d = load_model(default_model_path())
+
+    def written(ans, dec):                   # the node: the answer's bytes written directly (ros/cdr_answer.py)
+        return encode_answer(ans, dec.sec, dec.nanosec, "map", "bench")
+
+    def built(ans, dec):                     # before: message objects, then rclpy's serializer (at publish)
+        return serialize_message(answer_to_msg(ans, Header(stamp=Time(sec=dec.sec, nanosec=dec.nanosec),
+                                                           frame_id="map"), "bench"))
+    # side by side, message by message in rotating order (name: model, cycle, settings, answer output):
+    # default = the node as it runs (paths on, bytes written); no_paths = publish_paths false (what the
+    # paths cost); message_build = no paths, answer built as messages and serialized by rclpy (the
+    # answer path before ros/cdr_answer.py); portable = the same HMMs and evidence without v, MLP members
+    # and context (what the decision costs); previous = the cycle before the resampled windows of issue 16
+    # (legacy/exact_hit_online.py), message_build output; no_monitor = the default model without its
+    # recorded input ranges (what the input monitor costs, issue 17), no paths
+    variants = {
+        "default": (d, OnlinePredictor, OnlineConfig(paths=True), written),
+        "no_paths": (d, OnlinePredictor, OnlineConfig(paths=False), written),
+        "message_build": (d, OnlinePredictor, OnlineConfig(paths=False), built),
+        "portable": (load_model(portable_model_path()), OnlinePredictor, OnlineConfig(paths=False), written),
+        "previous": (d, PreviousPredictor, None, built),
+        "no_monitor": (dataclasses.replace(d, meta={k: v for k, v in d.meta.items() if k != "input_ranges"}),
+                       OnlinePredictor, OnlineConfig(paths=False), written),
+    }
     out = []
     warm, meas = 60, (150 if quick else 600)
     for n in (10, 50, 200):
         # the node's path: the serialized message as the raw subscription hands it over (ros/cdr.py)
         msgs = [serialize_message(m) for m in _messages(n, warm + meas)]
-        ops = {k: (PreviousPredictor if k == "previous" else OnlinePredictor)(m, lm) for k, m in models.items()}
-        times = {k: [] for k in models}
+        ops = {k: (cls(m, lm) if cfg is None else cls(m, lm, cfg)) for k, (m, cls, cfg, _) in variants.items()}
+        times = {k: [] for k in variants}
         ok = 0
+        names = list(variants)
         for k, raw in enumerate(msgs):
-            names = list(models)
             for name in names[k % len(names):] + names[:k % len(names)]:
                 t0 = time.perf_counter()
                 dec = decode_tracked_array(raw)
                 if dec is None:
                     raise RuntimeError("bench messages must take the node's fast path")
                 ans = ops[name].update(dec.stamp, dec.batch)
-                answer_to_msg(ans, Header(stamp=Time(sec=dec.sec, nanosec=dec.nanosec), frame_id="map"), "bench")
+                variants[name][3](ans, dec)
                 dt = (time.perf_counter() - t0) * 1e3
                 if k >= warm:
                     times[name].append(dt)
                     if name == "default":
                         ok += int((ans.status == 0).sum())
-        t, tp, tv, tm = times["default"], times["portable"], times["previous"], times["no_monitor"]
+        t = times["default"]
         row = {"n": n, "p50_ms": round(percentile(t, 50), 3), "p99_ms": round(percentile(t, 99), 3),
-               "max_ms": round(max(t), 3), "cycles": len(t), "predictions": ok,
-               "model": models["default"].meta.get("name"),
-               "portable_p50_ms": round(percentile(tp, 50), 3), "portable_p99_ms": round(percentile(tp, 99), 3),
-               "previous_p50_ms": round(percentile(tv, 50), 3), "previous_p99_ms": round(percentile(tv, 99), 3),
-               "p99_vs_previous": round(percentile(t, 99) / percentile(tv, 99), 3),
-               "no_monitor_p50_ms": round(percentile(tm, 50), 3), "no_monitor_p99_ms": round(percentile(tm, 99), 3),
-               "p50_vs_no_monitor": round(percentile(t, 50) / percentile(tm, 50), 3)}
+               "max_ms": round(max(t), 3), "cycles": len(t), "predictions": ok, "model": d.meta.get("name")}
+        for name in names[1:]:
+            row[f"{name}_p50_ms"] = round(percentile(times[name], 50), 3)
+            row[f"{name}_p99_ms"] = round(percentile(times[name], 99), 3)
+        row["paths_add_p50_ms"] = round(row["p50_ms"] - row["no_paths_p50_ms"], 3)
+        row["p99_vs_previous"] = round(percentile(t, 99) / percentile(times["previous"], 99), 3)
+        row["no_paths_p50_vs_message_build"] = round(row["no_paths_p50_ms"] / row["message_build_p50_ms"], 3)
+        row["p50_vs_no_monitor"] = round(percentile(times["no_paths"], 50) / percentile(times["no_monitor"], 50), 3)
         out.append(row)
         print(f"node_cycle n={n:<4} p50 {row['p50_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms  max {row['max_ms']:.2f} ms "
-              f"({len(t)} cycles, {ok} predictions); portable model side by side p50 {row['portable_p50_ms']:.2f} "
-              f"p99 {row['portable_p99_ms']:.2f} ms; previous cycle (exact-hit windows) p50 {row['previous_p50_ms']:.2f} "
-              f"p99 {row['previous_p99_ms']:.2f} ms (p99 ratio {row['p99_vs_previous']:.2f}); without the input monitor "
-              f"p50 {row['no_monitor_p50_ms']:.2f} ms (p50 ratio {row['p50_vs_no_monitor']:.2f})", flush=True)
+              f"({len(t)} cycles, {ok} predictions, paths on); side by side: without paths p50 "
+              f"{row['no_paths_p50_ms']:.2f} (paths add {row['paths_add_p50_ms']:+.2f} ms); answer built as messages "
+              f"p50 {row['message_build_p50_ms']:.2f} (written / built {row['no_paths_p50_vs_message_build']:.2f}); "
+              f"portable p50 {row['portable_p50_ms']:.2f}; previous cycle p50 {row['previous_p50_ms']:.2f} p99 "
+              f"{row['previous_p99_ms']:.2f} (p99 ratio {row['p99_vs_previous']:.2f}); without the input monitor p50 "
+              f"{row['no_monitor_p50_ms']:.2f} (ratio {row['p50_vs_no_monitor']:.2f})", flush=True)
     if blas is not None:
         blas.restore_original_limits()
     return out
 
 
-# ---------------------------------------------------------------------- e2e over DDS + memory
 def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, dict]:
     from . import ros_env
     domain = ros_env.apply()

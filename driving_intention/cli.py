@@ -6,7 +6,9 @@
     driving-intention sweep    --out DIR [--only NAME ...]          (the paper's experiments, cached)
     driving-intention inspect  MODEL.npz
     driving-intention fit-check --data DIR [--model MODEL.npz] [--json OUT.json]   (input vs training ranges)
-    driving-intention lanemap  (--ngsim-12ft | --commonroad FILE.xml) --out FILE.yaml
+    driving-intention paths    --data DIR [--config FILE] [--folds 5] [--json OUT.json]   (paths, time to change: CV)
+    driving-intention lanemap  (--ngsim-12ft | --commonroad FILE.xml | --lanelet2 FILE.osm --origin LAT,LON)
+                               --out FILE.yaml
     driving-intention bag      --data DIR --out BAG [--storage mcap|sqlite3] [--lane-map FILE]
                                [--rate HZ] [--jitter-ms J] [--drop P] [--latency-jitter-ms L] [--seed S]
                                [--input-type tracked_vehicles|odometry]
@@ -206,16 +208,37 @@ def cmd_inspect(a) -> int:
     return 0
 
 
+def _origin_arg(text: str) -> tuple[float, float]:
+    """--origin LAT,LON (decimal degrees)."""
+    from .lanelet2_map import check_origin
+    from .lanes import LaneMapError
+    parts = text.replace(" ", "").split(",")
+    try:
+        return check_origin([float(v) for v in parts])
+    except (ValueError, LaneMapError) as exc:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON in degrees, e.g. 49.0,8.4 ({exc})") from None
+
+
 def cmd_lanemap(a) -> int:
     from .lanes import ngsim_lane_map
+    if a.origin is not None and a.lanelet2 is None:
+        raise CliError("--origin goes with --lanelet2")
     if a.ngsim_12ft:
         m = ngsim_lane_map()
+    elif a.lanelet2 is not None:
+        if a.origin is None:
+            raise CliError("--lanelet2 needs --origin LAT,LON: the origin of the map's UTM projection")
+        from .lanelet2_map import read_lanelet2
+        m = read_lanelet2(a.lanelet2, a.origin)
     else:
         import xml.etree.ElementTree as ET
         from .datasets.commonroad import read_lane_map
         m = read_lane_map(ET.parse(a.commonroad).getroot(), a.commonroad, name=f"CommonRoad {Path(a.commonroad).stem}")
+    for note in m.notes():
+        print(f"warning: {note}", file=sys.stderr)
     m.to_yaml(a.out)
-    print(f"wrote {a.out}: {len(m.lanes)} lanes, frame {m.frame_id!r}, digest {m.digest()}")
+    fixed = f"; {len(m.repairs)} lanes repaired, {len(m.dropped)} left out" if m.repairs or m.dropped else ""
+    print(f"wrote {a.out}: {len(m.lanes)} lanes, frame {m.frame_id!r}, digest {m.digest()}{fixed}")
     return 0
 
 
@@ -273,10 +296,28 @@ def build_parser() -> argparse.ArgumentParser:
     fc.add_argument("--json", type=Path, default=None)
     fc.set_defaults(func=_delegate("driving_intention.fit_check", "cmd_fit_check"))
 
+    pe = sub.add_parser("paths", help="predicted paths and time to lane change against what the vehicles did "
+                                      "(k-fold CV of a training config)")
+    pe.add_argument("--data", type=Path, action="append", required=True)
+    pe.add_argument("--config", type=Path, default=None)
+    pe.add_argument("--set", action="append", metavar="KEY=VALUE")
+    pe.add_argument("--folds", type=int, default=5)
+    pe.add_argument("--json", type=Path, default=None)
+    pe.add_argument("--oof", type=Path, default=None, metavar="FILE.npz",
+                    help="keep the out-of-fold probabilities here and reuse them when the CV is the same")
+    pe.add_argument("--path-set", action="append", metavar="KEY=VALUE",
+                    help="a predicted_paths.PathSettings value (lc_half_s, keep_settle_s, default_ttlc_s)")
+    pe.set_defaults(func=_delegate("driving_intention.path_eval", "cmd_paths"))
+
     lm = sub.add_parser("lanemap", help="write a lane map YAML")
     g = lm.add_mutually_exclusive_group(required=True)
     g.add_argument("--ngsim-12ft", action="store_true", help="the NGSIM per-vehicle set's 12 ft lane rule")
     g.add_argument("--commonroad", type=Path, help="the lanelets of a CommonRoad scene")
+    g.add_argument("--lanelet2", type=Path, metavar="FILE.osm",
+                   help="the vehicle lanelets of a Lanelet2 map (docs/lanelet2.md); needs --origin")
+    lm.add_argument("--origin", type=_origin_arg, metavar="LAT,LON",
+                    help="--lanelet2: origin of the map's UTM projection in degrees (the node's lanelet2_origin; "
+                         "write --origin=-33.9,151.2 for a negative latitude)")
     lm.add_argument("--out", required=True, type=Path)
     lm.set_defaults(func=cmd_lanemap)
     b = sub.add_parser("bag", help="convert a dataset folder (or an Odometry bag) into a self-contained rosbag2")

@@ -8,6 +8,7 @@ find_package(geometry_msgs REQUIRED)
 find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/PredictedPath.msg"
   "msg/TrackedVehicle.msg"
   "msg/TrackedVehicleArray.msg"
   "msg/VehicleIntention.msg"

@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>driving_intention_msgs</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>Messages of driving_intention: tracked vehicles in, lane-change intentions out.</description>
   <maintainer email="driving-intention@example.com">driving_intention developers</maintainer>
   <license>Apache-2.0</license>

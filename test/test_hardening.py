@@ -429,7 +429,12 @@ def test_internal_error_in_a_cycle_is_answered_logged_and_recovered(ros):
     t = topics()
     node = PredictorNode(parameter_overrides=[Parameter(k, value=v) for k, v in t.items()])
     published = []
-    node.pub = type("Pub", (), {"publish": lambda self, m: published.append(m)})()
+    from driving_intention_msgs.msg import VehicleIntentionArray
+    from rclpy.serialization import deserialize_message
+
+    def keep(m):                   # the node publishes the answer's serialized bytes (ros/cdr_answer.py)
+        published.append(deserialize_message(m, VehicleIntentionArray) if isinstance(m, bytes) else m)
+    node.pub = type("Pub", (), {"publish": lambda self, m: keep(m)})()
     try:
         for k in range(45):
             node._on_array(array(BASE + k * 0.1, good_vehicles(k * 0.1)))

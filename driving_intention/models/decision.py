@@ -284,3 +284,54 @@ def decide(model, ll_suffix: np.ndarray, has_left: np.ndarray | None = None,
     if mlp_members(model):
         p = 0.5 * (p + np.exp(log_softmax(masked(mlp_logits(model, f)))).mean(axis=0))
     return p
+
+
+# ---------------------------------------------------------------------- time to the lane change
+def component_horizons(model) -> np.ndarray | None:
+    """(C,) the mean prediction time [s] of the band each component was trained on (NaN: keep, or a
+    component over all horizons); None when no lane-change component has a band (the paper's one HMM
+    per intention)."""
+    comps = (model.meta or {}).get("training", {}).get("components")
+    C = len(model.component_class)
+    if not isinstance(comps, list) or len(comps) != C:
+        return None
+    h = np.full(C, np.nan)
+    for m, c in enumerate(comps):
+        hs = c.get("horizons_s") if isinstance(c, dict) else None
+        if model.component_class[m] != 2 and isinstance(hs, list) and hs:
+            h[m] = float(np.mean(hs))
+    lc = np.asarray(model.component_class) != 2
+    if not np.isfinite(h[lc]).any():
+        return None
+    # a class whose components do not all carry a band cannot give an expectation
+    for c in (0, 1):
+        sel = np.asarray(model.component_class) == c
+        if sel.any() and not np.isfinite(h[sel]).all():
+            h[sel] = np.nan
+    return h
+
+
+def time_to_change(model, horizons: np.ndarray | None, ll_whole: np.ndarray, prob: np.ndarray) -> np.ndarray:
+    """(N,) expected time [s] until the line crossing of the most probable change: the mean of the
+    bands' prediction times of that intention's components, weighted by each component's likelihood of
+    the whole window (the per-band HMMs say how far ahead the window looks like). NaN where keep is
+    the most probable intention, the probabilities are not finite, or the model has no bands."""
+    N = len(prob)
+    out = np.full(N, np.nan)
+    if horizons is None or N == 0:
+        return out
+    ok = np.all(np.isfinite(prob), axis=1)
+    best = np.argmax(np.nan_to_num(prob, nan=-1.0), axis=1)
+    cls = np.asarray(model.component_class)
+    for c in (0, 1):
+        sel = cls == c
+        rows = ok & (best == c)
+        if not rows.any() or not sel.any() or not np.isfinite(horizons[sel]).all():
+            continue
+        ll = ll_whole[rows][:, sel]
+        m = np.max(ll, axis=1, keepdims=True)
+        w = np.exp(ll - np.where(np.isfinite(m), m, 0.0))
+        w_sum = w.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[rows] = (w @ horizons[sel]) / w_sum
+    return out

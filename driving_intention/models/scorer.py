@@ -35,6 +35,7 @@ class ScoreResult:
     loglik: np.ndarray        # (N, 3) class log-likelihoods of the whole window; NaN: no usable step
     prob: np.ndarray          # (N, 3); NaN rows where loglik is NaN
     steps_used: np.ndarray    # (N,) steps with a finite row
+    ttlc: np.ndarray | None = None   # (N,) expected time to the line crossing [s] (decision.time_to_change)
 
 
 def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
@@ -47,6 +48,7 @@ def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
 class Scorer:
     def __init__(self, model: IntentionModel):
         self.model = model
+        self.horizons = dec.component_horizons(model)         # per component: its band's prediction time
         C, Q = model.startprob.shape
         self.C, self.Q = C, Q
         self.start = model.startprob                          # (C, Q)
@@ -216,12 +218,13 @@ class Scorer:
         return res
 
     def decide_logb(self, logb: np.ndarray, present: np.ndarray | None = None, has_left=None, has_right=None,
-                    rows: np.ndarray | None = None):
+                    rows: np.ndarray | None = None, extra: dict | None = None):
         """Class log-likelihoods (N, 3) and probabilities (N, 3) of windows given as log-emissions.
 
         ``rows`` (N, T, F_all): the windows' feature rows, needed when the decision reads context
         columns (``decision.context_columns``). Rows without a usable step in the whole window (or
-        in a suffix the decision reads) are NaN.
+        in a suffix the decision reads) are NaN. ``extra`` (a dict) receives ``ttlc`` (N,): the
+        expected time to the line crossing (decision.time_to_change).
         """
         N, T = logb.shape[:2]
         ok = np.all(np.isfinite(logb), axis=(2, 3))
@@ -238,6 +241,9 @@ class Scorer:
             hr = None if has_right is None else np.asarray(has_right, bool)[good]
             prob[good] = dec.decide(self.model, lls[good], hl, hr, None if ctx is None else ctx[good])
         cll[~good] = np.nan
+        if extra is not None:
+            whole = lls[:, :, ks.index(T)] if T in ks else self.forward(logb, ok)
+            extra["ttlc"] = dec.time_to_change(self.model, self.horizons, whole, prob)
         return cll, prob, ok.sum(axis=1)
 
     # ------------------------------------------------------------------ all together
@@ -259,8 +265,9 @@ class Scorer:
             pr = None if present is None else np.asarray(present)[a:b]
             hl = None if has_left is None else np.asarray(has_left)[a:b]
             hr = None if has_right is None else np.asarray(has_right)[a:b]
-            parts.append(self.decide_logb(logb, pr, hl, hr, rows=X[a:b]))
+            ex: dict = {}
+            parts.append(self.decide_logb(logb, pr, hl, hr, rows=X[a:b], extra=ex) + (ex["ttlc"],))
         if not parts or N == 0:
-            return ScoreResult(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
+            return ScoreResult(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros(0))
         return ScoreResult(np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
-                           np.concatenate([p[2] for p in parts]))
+                           np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]))

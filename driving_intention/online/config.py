@@ -43,6 +43,10 @@ class OnlineConfig:
     ood_window_s: float = 10.0       # stamp time over which the out-of-range shares are counted
     ood_warn_share: float = 0.2      # a column outside its training range for this share of answers: warning
     ood_min_answers: int = 50        # ... once the window holds at least this many vehicle answers
+    # predicted paths (predicted_paths.py): one per intention the topology allows, for answered vehicles
+    paths: bool = False
+    path_horizon_s: float = 5.0
+    path_step_s: float = 0.5
 
     @property
     def grid_per_step(self) -> int:
@@ -96,6 +100,13 @@ class OnlineConfig:
             if abs(self.step_s - 0.5) > 1e-9 or self.window_steps != 9:
                 # the models are trained on 9 x 0.5 s windows (EVALUATION.md)
                 raise ConfigError("the bundled models are trained on window_steps = 9 of step_s = 0.5")
+        need(isinstance(self.paths, bool), f"paths must be true or false, got {self.paths!r}")
+        try:
+            from ..predicted_paths import PathSettings
+            PathSettings(horizon_s=self.path_horizon_s, step_s=self.path_step_s).validate()
+        except ValueError as exc:
+            raise ConfigError(str(exc).replace("horizon_s", "path_horizon_s").replace("step_s", "path_step_s")) \
+                from None
         try:
             RegionParams(**self.region).validate()
         except (TypeError, ValueError) as exc:

@@ -52,6 +52,7 @@ from ..lanes import LaneMap
 from ..models.input_ranges import InputRanges
 from ..models.model import IntentionModel
 from ..models.scorer import Scorer
+from ..predicted_paths import PathPredictor, PathSettings
 from ..resample import TIME_EPS
 from .config import ConfigError, OnlineConfig  # noqa: F401 (re-exported)
 from .history import UNKNOWN, VehicleHistory
@@ -108,11 +109,16 @@ class Answer:
     #                                  window end (cycle); NaN where there is none
     y: np.ndarray | None = None
     heading: np.ndarray | None = None
+    ttlc: np.ndarray | None = None    # expected time to the line crossing [s]; NaN: keep most likely / no answer
+    lane_index: np.ndarray | None = None   # lane (index into the lane map) at the window end; -1: none
+    speed: np.ndarray | None = None   # speed at the window end (the feature v) [m/s]
+    paths: object | None = None       # predicted_paths.PathSet when the predictor makes paths
 
 
 def _fill(ans: Answer, idx: np.ndarray, part: Answer) -> None:
     """Put the answers of a part (aligned with ``idx``) into ``ans``."""
-    for name in ("status", "intention", "prob", "loglik", "steps_observed", "steps_interpolated", "x", "y", "heading"):
+    for name in ("status", "intention", "prob", "loglik", "steps_observed", "steps_interpolated", "x", "y", "heading",
+                 "ttlc", "lane_index", "speed"):
         getattr(ans, name)[idx] = getattr(part, name)
     for j, i in enumerate(idx):
         ans.reason[i] = part.reason[j]
@@ -131,6 +137,9 @@ class OnlinePredictor:
         self._context = bool(context_columns(model))
         self._target_only = model.feature_set.startswith("target.")
         self.n_feat = len(columns(model.feature_set))
+        cols = list(columns(model.feature_set))
+        self._v_col = cols.index("v") if "v" in cols else None
+        self.paths = self._path_predictor(lane_map, self.cfg)
         span_k = (self.cfg.window_steps - 1) * self.cfg.grid_per_step + 1
         self.history = VehicleHistory(self.n_feat, self.scorer.C, self.scorer.Q, history_len=self.cfg.history_len,
                                       ring=span_k + 8)
@@ -143,6 +152,22 @@ class OnlinePredictor:
         self._pending: dict = {}          # observe(): vehicles whose latest message was refused -> reason
         self._recency: float | None = None   # update(): surrounding vehicles must be in the newest message
         self.over_limit_reason = f"beyond max_vehicles = {self.cfg.max_vehicles} vehicles in one message"
+
+    @staticmethod
+    def _path_predictor(lane_map: LaneMap, cfg: OnlineConfig):
+        if not cfg.paths:
+            return None
+        return PathPredictor(lane_map, PathSettings(horizon_s=cfg.path_horizon_s, step_s=cfg.path_step_s))
+
+    def _add_paths(self, ans: Answer, speed_fallback: np.ndarray | None = None) -> None:
+        """The answered vehicles' predicted paths (ans.paths), when the predictor makes paths."""
+        if self.paths is None or not len(ans.ids):
+            return
+        speed = ans.speed
+        if speed_fallback is not None:
+            speed = np.where(np.isfinite(speed), speed, speed_fallback)
+        ans.paths = self.paths.predict(ans.lane_index, ans.x, ans.y, ans.heading, speed, ans.prob, ans.ttlc,
+                                       ok=ans.status == STATUS_OK)
 
     # settings a running predictor can change (the node's live parameters); the others shape its state
     FIXED = ("step_s", "window_steps", "smooth_s", "grid_s", "history_len", "region")
@@ -167,13 +192,15 @@ class OnlinePredictor:
     def retune(self, config: OnlineConfig) -> None:
         """Apply new settings from the next cycle on (windows, vehicles and counters are kept)."""
         cfg = self.check_retune(config)
-        self.cfg = cfg
+        old, self.cfg = self.cfg, cfg
         self.gate.cfg = cfg
         self._prior_weight = self._prior(cfg)
         self.monitor.window_s = float(cfg.ood_window_s)
         self.monitor.warn_share = float(cfg.ood_warn_share)
         self.monitor.min_answers = int(cfg.ood_min_answers)
         self.over_limit_reason = f"beyond max_vehicles = {cfg.max_vehicles} vehicles in one message"
+        if (cfg.paths, cfg.path_horizon_s, cfg.path_step_s) != (old.paths, old.path_horizon_s, old.path_step_s):
+            self.paths = self._path_predictor(self.lane_map, cfg)
 
     @property
     def tracked(self) -> int:
@@ -205,6 +232,7 @@ class OnlinePredictor:
         else:
             ans.window_end = self._grid_time(stamp)
         assert len(ans.ids) == n
+        self._add_paths(ans, batch.speed)
         self._evict()
         ans.rejected = Counter(r for r in reasons if r)
         ans.notices = self._notices
@@ -248,6 +276,7 @@ class OnlinePredictor:
         if part is not None:
             _fill(ans, np.arange(len(ids_ok)), part)
         ans.window_end = self._grid_time(t)
+        self._add_paths(ans)
         ans.notices = self._notices
         return ans
 
@@ -273,6 +302,7 @@ class OnlinePredictor:
     def set_lane_map(self, lane_map: LaneMap) -> None:
         """Use another lane map from now on; every window restarts (lane ids change meaning)."""
         self.lane_map = lane_map
+        self.paths = self._path_predictor(lane_map, self.cfg)
         self.history.reset()
         self.counters["lane_map_changes"] += 1
 
@@ -509,13 +539,16 @@ class OnlinePredictor:
         score = enough & on_map
         ll = np.full((N, 3), np.nan)
         prob = np.full((N, 3), np.nan)
+        ttlc = np.full(N, np.nan)
         if score.any():
             rows_s = None
             if self._context:
                 rows_s = rows_w[score].copy()
                 rows_s[~present[score]] = np.nan
+            ex: dict = {}
             ll[score], prob[score], _ = self.scorer.decide_logb(logb_w[score], present[score], hl[score], hr[score],
-                                                                rows=rows_s)
+                                                                rows=rows_s, extra=ex)
+            ttlc[score] = ex["ttlc"]
         if self._prior_weight is not None:
             prob = prob * self._prior_weight[None, :]
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -527,6 +560,7 @@ class OnlinePredictor:
         best = self._intention(slots, prob, good)
         prob[~good] = np.nan
         ll[~good] = np.nan
+        ttlc[~good] = np.nan
         reason = []
         lane_ids = []
         names = [ln.lane_id for ln in lm.lanes]
@@ -548,11 +582,15 @@ class OnlinePredictor:
         self.counters["not_ready"] += int((status == STATUS_INSUFFICIENT_HISTORY).sum())
         self.counters["off_map"] += int((status == STATUS_OFF_MAP).sum())
         nan = np.full(N, np.nan)
-        end = H.states(slots, np.full(N, kk[0, -1] * cfg.grid_s), cfg.smooth_s, cfg.max_gap_s,
+        # the position answered (markers, the start of the predicted paths): interpolated at the window end,
+        # not smoothed (the smoothing mean lags by about smooth_s / 2: 3 m at 15 m/s)
+        end = H.states(slots, np.full(N, kk[0, -1] * cfg.grid_s), 0.0, cfg.max_gap_s,
                        cfg.max_extrapolation_s) if N and positions else None
+        speed = rows_w[:, -1, self._v_col] if self._v_col is not None and N else nan
         return Answer(t, [None] * N, status, reason, np.where(good, best, UNKNOWN), prob, ll,
                       n_exact, n_cov - n_exact, lane_ids, window_end=float(kk[0, -1] * cfg.grid_s) if N else math.nan,
-                      x=end.x if end else nan, y=end.y if end else nan, heading=end.heading if end else nan)
+                      x=end.x if end else nan, y=end.y if end else nan, heading=end.heading if end else nan,
+                      ttlc=ttlc, lane_index=np.where(on_map, lane, -1).astype(np.int64), speed=speed)
 
     def _intention(self, slots, prob, good) -> np.ndarray:
         H = self.history
@@ -574,7 +612,8 @@ class OnlinePredictor:
         return Answer(stamp, list(ids), np.full(n, STATUS_INVALID_INPUT, dtype=np.int64), list(reasons),
                       np.full(n, UNKNOWN, dtype=np.int64), np.full((n, 3), np.nan), np.full((n, 3), np.nan),
                       np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), [""] * n,
-                      x=np.full(n, np.nan), y=np.full(n, np.nan), heading=np.full(n, np.nan))
+                      x=np.full(n, np.nan), y=np.full(n, np.nan), heading=np.full(n, np.nan),
+                      ttlc=np.full(n, np.nan), lane_index=np.full(n, -1, dtype=np.int64), speed=np.full(n, np.nan))
 
     def _reject_message(self, stamp, batch: Batch, reason: str, cause: str | None = None) -> Answer:
         ans = self._blank(stamp, batch.ids, [reason] * len(batch))

@@ -6,9 +6,10 @@ import math
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from driving_intention_msgs.msg import (TrackedVehicle, TrackedVehicleArray, VehicleIntention,
+from driving_intention_msgs.msg import (PredictedPath, TrackedVehicle, TrackedVehicleArray, VehicleIntention,
                                         VehicleIntentionArray)
-from geometry_msgs.msg import Point, Quaternion, Vector3
+from builtin_interfaces.msg import Duration
+from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -129,6 +130,9 @@ def answer_to_msg(ans: Answer, header: Header, model_id: str) -> VehicleIntentio
     obs = ans.steps_observed.tolist()
     interp = ans.steps_interpolated.tolist()
     new = VehicleIntention.__new__
+    ttlc = getattr(ans, "ttlc", None)
+    ttlc = [math.nan] * len(ans.ids) if ttlc is None else ttlc.astype(np.float32).astype(np.float64).tolist()
+    paths = getattr(ans, "paths", None)
     items = []
     seen = set()
     for i, vid in enumerate(ans.ids):
@@ -150,8 +154,29 @@ def answer_to_msg(ans: Answer, header: Header, model_id: str) -> VehicleIntentio
         m._steps_observed = int(obs[i])
         m._steps_interpolated = int(interp[i])
         m._lane_id = str(ans.lane_id[i])
+        m._time_to_lane_change_s = ttlc[i]
+        m._paths = [] if paths is None else path_msgs(paths, i)
         items.append(m)
     out.intentions = items
+    return out
+
+
+def path_msgs(paths, i: int) -> list:
+    """The PredictedPath messages of vehicle i of a predicted_paths.PathSet (slow: a Pose object per
+    point; the node writes the bytes directly, ros/cdr_answer.py; this is the reference it is checked
+    against)."""
+    sec = math.floor(paths.step_s)
+    step = Duration(sec=int(sec), nanosec=int(round((paths.step_s - sec) * 1e9)))
+    out = []
+    for c in paths.which(i):
+        poses = []
+        for q in paths.poses[i, c].tolist():
+            p = Pose()
+            p.position.x, p.position.y, p.position.z = q[0], q[1], q[2]
+            p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = q[3], q[4], q[5], q[6]
+            poses.append(p)
+        out.append(PredictedPath(intention=int(c), probability=float(np.float32(paths.prob[i, c])), time_step=step,
+                                 poses=poses))
     return out
 
 
@@ -188,6 +213,20 @@ def markers(ans: Answer, batch: Batch, header: Header, ns: str = "driving_intent
         p = ans.prob[i]
         t.text = f"{vid} L{p[0]:.2f} R{p[1]:.2f} K{p[2]:.2f}"
         out += [a, t]
+        paths = getattr(ans, "paths", None)
+        if paths is not None and paths.count[i]:
+            for c in paths.which(i):
+                m = Marker(header=header, ns=ns + "/paths", id=3 * k + int(c), type=Marker.LINE_STRIP,
+                           action=Marker.ADD)
+                m.lifetime.sec, m.lifetime.nanosec = life.sec, life.nanosec
+                m.pose.orientation.w = 1.0
+                m.scale.x = 0.3
+                pc = float(paths.prob[i, c]) if np.isfinite(paths.prob[i, c]) else 0.0
+                r, g, b = _COLOURS[int(c)]
+                m.color = ColorRGBA(r=r, g=g, b=b, a=float(0.2 + 0.8 * pc))
+                m.points = [Point(x=x, y=y, z=0.5)] + [Point(x=q[0], y=q[1], z=0.5)
+                                                       for q in paths.poses[i, c, :, :2].tolist()]
+                out.append(m)
         k += 1
     arr.markers = out
     return arr

@@ -48,6 +48,7 @@ from ..models.input_ranges import data_names
 from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlinePredictor
 from ..paths import default_model_path, resolve
 from . import cdr, convert
+from .cdr_answer import encode_answer
 from .parameters import (INPUT_TYPES, PARAMETERS, READ_ONLY, RENAMED, StartupError, _typed, check,  # noqa: F401
                          qos, typed_parameters)
 from .spin import params_file_problem, run  # noqa: F401 (params_file_problem: re-exported)
@@ -163,11 +164,17 @@ class PredictorShell:
             model = load_model(model_path)
         except ModelError as exc:
             raise StartupError(f"cannot load the model: {exc}") from None
+        from .parameters import lanelet2_origin
         lane_path = resolve(p["lane_map_file"])
         try:
-            lane_map = LaneMap.load(lane_path)
+            lane_map = LaneMap.load(lane_path, origin=lanelet2_origin(p))
         except LaneMapError as exc:
             raise StartupError(f"cannot load the lane map: {exc}") from None
+        for note in lane_map.notes():     # map defects repaired or left out: one line per lane
+            self.get_logger().warning(f"lane map {lane_path.name}: {note}")
+        if lane_map.repairs or lane_map.dropped:
+            self.get_logger().warning(f"lane map {lane_path.name}: {len(lane_map.repairs)} lane(s) repaired, "
+                                      f"{len(lane_map.dropped)} left out (vehicles there are off the map)")
         if p["frame_id"] and lane_map.frame_id != p["frame_id"]:
             raise StartupError(f"parameter frame_id {p['frame_id']!r} differs from the lane map's frame "
                                f"{lane_map.frame_id!r} ({lane_path})")
@@ -411,8 +418,7 @@ class PredictorShell:
         """Publish an answer (and the markers and diagnostics that are due)."""
         p = self.params
         self._last_header = header
-        out = convert.answer_to_msg(ans, header, self.model_id)
-        self.pub.publish(out)
+        self.pub.publish(encode_answer(ans, header.stamp.sec, header.stamp.nanosec, header.frame_id, self.model_id))
         self.answered += 1
         dt_ms = (time.perf_counter() - t0) * 1e3
         self._cycle_ms.append(dt_ms)
@@ -439,7 +445,8 @@ class PredictorShell:
                 reason = f"internal error ({type(exc).__name__}); windows restarted"
                 ans = self.predictor._reject_message(stamp, batch, reason, key)
                 header = Header(stamp=in_header.stamp, frame_id=self.params["frame_id"] or frame)
-                self.pub.publish(convert.answer_to_msg(ans, header, self.model_id))
+                self.pub.publish(encode_answer(ans, header.stamp.sec, header.stamp.nanosec, header.frame_id,
+                                               self.model_id))
                 self.answered += 1
         except Exception:  # noqa: BLE001 - nothing more can be done for this message
             pass

@@ -21,6 +21,10 @@ INPUT_TYPES = {"tracked_vehicles": "driving_intention_msgs/msg/TrackedVehicleArr
 PARAMETERS = {
     "model_file": ("", "model file (.npz); empty = the bundled default config/models/default.npz"),
     "lane_map_file": ("lanes/us101_ngsim_12ft.yaml", "lane map (YAML/JSON), absolute or relative to config/"),
+    "lanelet2_origin": ([0.0, 0.0], "[latitude, longitude] of the UTM projection origin of a Lanelet2 lane_map_file "
+                                    "(.osm); the map frame is that projection's local metric frame "
+                                    "(docs/lanelet2.md); [0.0, 0.0] = not set, which an .osm map refuses; YAML/JSON "
+                                    "maps ignore it"),
     "input_type": ("tracked_vehicles", "tracked_vehicles (TrackedVehicleArray) or odometry (nav_msgs/Odometry)"),
     "input_topic": ("tracked_vehicles", "topic of TrackedVehicleArray input"),
     "odometry_topic": ("v2v/odometry", "topic of Odometry input (one vehicle per message, child_frame_id = id)"),
@@ -54,6 +58,9 @@ PARAMETERS = {
     "output_rate_hz": (10.0, "Odometry input: cycles per second of stamp time; each answers every tracked vehicle"),
     "input_latency_s": (0.1, "Odometry input: a cycle's time is the newest stamp seen minus this (messages may "
                              "arrive this late and still be interpolated) [s]"),
+    "publish_paths": (True, "fill VehicleIntention.paths: a predicted path per intention the lane topology allows"),
+    "path_horizon_s": (5.0, "predicted paths reach this far ahead of the window end [s]"),
+    "path_step_s": (0.5, "time between the poses of a predicted path [s]"),
     "publish_markers": (True, "publish the MarkerArray"),
     "marker_period_s": (0.5, "at most one MarkerArray per this much stamp time [s]"),
     "diagnostics_period_s": (1.0, "one DiagnosticArray per this much stamp time [s]"),
@@ -111,14 +118,14 @@ def _typed(name: str, value, default):
 
 # fixed once the node is configured: what it loads, what it connects to, the shape of its windows
 READ_ONLY = frozenset({
-    "model_file", "lane_map_file", "input_type", "input_topic", "odometry_topic", "output_topic", "lane_map_topic",
-    "markers_topic", "diagnostics_topic", "input_qos", "input_qos_depth", "frame_id", "step_s", "window_steps",
-    "smooth_s", "grid_s"})
+    "model_file", "lane_map_file", "lanelet2_origin", "input_type", "input_topic", "odometry_topic", "output_topic",
+    "lane_map_topic", "markers_topic", "diagnostics_topic", "input_qos", "input_qos_depth", "frame_id", "step_s",
+    "window_steps", "smooth_s", "grid_s"})
 LIVE = tuple(k for k in PARAMETERS if k not in READ_ONLY)
 
 # OnlineConfig fields that come from parameters of the same name
 _ONLINE_FLOAT = ("step_s", "smooth_s", "stale_s", "max_gap_s", "max_extrapolation_s", "reorder_allowance_s", "grid_s",
-                 "hysteresis", "ood_window_s", "ood_warn_share")
+                 "hysteresis", "ood_window_s", "ood_warn_share", "path_horizon_s", "path_step_s")
 _ONLINE_INT = ("window_steps", "min_covered_steps", "max_vehicles", "ood_min_answers")
 
 
@@ -141,6 +148,7 @@ def check(p: dict) -> OnlineConfig:
         raise StartupError(f"parameter log_prior must be a list of 3 numbers, got {lp!r}")
     if not all(math.isfinite(v) for v in lp):
         raise StartupError(f"parameter log_prior must be finite numbers, got {lp!r}")
+    lanelet2_origin(p)
     for k in ("marker_period_s", "diagnostics_period_s", "odometry_length", "odometry_width",
               "output_rate_hz", "input_latency_s"):
         v = p[k]
@@ -159,7 +167,24 @@ def check(p: dict) -> OnlineConfig:
             raise StartupError(f"parameter {k} must be a non-empty string")
     qos(p["input_qos"], int(p["input_qos_depth"]))
     return OnlineConfig(**{k: float(p[k]) for k in _ONLINE_FLOAT}, **{k: int(p[k]) for k in _ONLINE_INT},
+                        paths=bool(p["publish_paths"]),
                         log_prior=None if all(float(v) == 0.0 for v in lp) else [float(v) for v in lp])
+
+
+def lanelet2_origin(p: dict) -> tuple[float, float] | None:
+    """The lanelet2_origin parameter as (latitude, longitude), None when not set ([0.0, 0.0]); StartupError
+    unless it is 2 finite numbers with the latitude in [-90, 90] and the longitude in [-180, 180]."""
+    o = p["lanelet2_origin"]
+    if not isinstance(o, (list, tuple)) or len(o) != 2:
+        raise StartupError(f"parameter lanelet2_origin must be [latitude, longitude] (2 numbers), got {o!r}")
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in o):
+        raise StartupError(f"parameter lanelet2_origin must be 2 finite numbers, got {o!r}")
+    lat, lon = float(o[0]), float(o[1])
+    if not -90.0 <= lat <= 90.0:
+        raise StartupError(f"parameter lanelet2_origin: the latitude must be in [-90, 90], got {lat!r}")
+    if not -180.0 <= lon <= 180.0:
+        raise StartupError(f"parameter lanelet2_origin: the longitude must be in [-180, 180], got {lon!r}")
+    return None if (lat, lon) == (0.0, 0.0) else (lat, lon)
 
 
 def qos(name: str, depth: int) -> QoSProfile:

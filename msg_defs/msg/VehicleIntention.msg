@@ -41,3 +41,12 @@ uint8 steps_interpolated
 
 # Lane of the vehicle's reference point at window_end (lane map id; empty when off the map).
 string lane_id
+
+# --- since interface version 0.2.0 (fields only added) ---
+# Expected time until the vehicle's centre crosses the lane line [s], from the models' evidence of
+# how far ahead the change is; NaN when KEEP is the most likely intention or status != STATUS_OK.
+float32 time_to_lane_change_s
+# Predicted paths, one for each of LEFT / RIGHT / KEEP that the lane topology allows (a change needs
+# a neighbour lane on that side), when status == STATUS_OK and the node's publish_paths is true;
+# empty otherwise.
+PredictedPath[] paths

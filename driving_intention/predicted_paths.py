@@ -1,0 +1,273 @@
+"""Predicted paths along the lanes: where a vehicle will be for each intention the topology allows.
+
+For each vehicle and each of LEFT / RIGHT / KEEP (a change needs a lane on that side), a path of
+``k = horizon_s / step_s`` poses at ``step_s, 2 step_s, ...`` after the window end, in the lane map's
+frame. The vehicle moves along the *route* of the target lane -- the lane's centre line continued
+through its first successors, extended straight beyond the map -- at its current speed; its lateral
+offset from that centre line goes smoothly to zero:
+
+    e(t) = e0 h00(u) + D e0' h10(u),   u = min(t / D, 1)   (cubic Hermite: e(D) = e'(D) = 0)
+
+with e0 the offset now (relative to the *target* lane's centre: about one lane width for a change),
+e0' the lateral speed now (v sin of the heading relative to the lane), and D the time left of the
+manoeuvre: for a change, the expected time to the line crossing (``time_to_lane_change_s``) plus
+the half-duration of a lane change after the crossing (``lc_half_s``, measured on the shared lane
+changes, scripts/lane_change_duration.py), for keep ``keep_settle_s``. Poses' yaw is the direction
+of travel along the path. All vehicles at once: one projection per lane (numpy), one interpolation
+over the concatenated routes.
+
+Pure numpy; no ROS. The node writes the poses into ``VehicleIntention.paths`` (ros/cdr_answer.py).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .lanes import REL_LEFT, REL_RIGHT, LaneMap
+
+LEFT, RIGHT, KEEP = 0, 1, 2
+ROUTE_AHEAD_M = 400.0         # routes follow successors this far (beyond: straight on)
+EXTEND_M = 2000.0             # straight extension beyond a route's end (and before its start)
+
+
+@dataclass
+class PathSettings:
+    horizon_s: float = 5.0
+    step_s: float = 0.5
+    lc_half_s: float = 1.9        # crossing -> settled in the new lane: median of 128 shared lane changes
+    #                               (scripts/lane_change_duration.py; CSV 1.9 s, CommonRoad 1.9 s)
+    keep_settle_s: float = 3.0    # keep: the time to settle on the lane's centre line
+    default_ttlc_s: float = 1.0   # a change with no time-to-crossing estimate
+    keep_offset: bool = True      # keep the vehicle's offset from its lane's centre line (a change: from the
+    #                               target lane's); False = every path ends on a centre line (Autoware-style)
+    max_offset_m: float = 1.5     # offsets kept are clipped to this
+
+    def validate(self) -> "PathSettings":
+        for k in ("horizon_s", "step_s", "lc_half_s", "keep_settle_s", "default_ttlc_s", "max_offset_m"):
+            v = getattr(self, k)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{k} must be a positive number, got {v!r}")
+        if self.horizon_s / self.step_s > 200:
+            raise ValueError(f"horizon_s / step_s must give at most 200 poses, got {self.horizon_s / self.step_s:g}")
+        return self
+
+    @property
+    def k(self) -> int:
+        return int(math.floor(self.horizon_s / self.step_s + 1e-9))
+
+
+@dataclass
+class PathSet:
+    """Paths of N vehicles: ``poses`` (N, 3, K, 7) as x, y, z, qx, qy, qz, qw per intention (LEFT, RIGHT,
+    KEEP); vehicle i has paths for the intentions ``order[i, :count[i]]`` (most probable first);
+    ``prob`` (N, 3)."""
+    poses: np.ndarray
+    order: np.ndarray
+    count: np.ndarray
+    prob: np.ndarray
+    step_s: float
+
+    def which(self, i: int) -> list:
+        return self.order[i, :self.count[i]].tolist()
+
+    @property
+    def k(self) -> int:
+        return self.poses.shape[2]
+
+    @property
+    def step_bytes(self) -> bytes:
+        sec = math.floor(self.step_s)
+        return int(sec).to_bytes(4, "little", signed=True) + \
+            int(round((self.step_s - sec) * 1e9)).to_bytes(4, "little")
+
+    def pose_bytes(self, i: int, c: int) -> bytes:
+        return self.poses[i, c].tobytes()
+
+    def xy(self, i: int, c: int) -> np.ndarray:
+        return self.poses[i, c, :, :2]
+
+
+class Routes:
+    """Every lane's route (centre line, then its successors', extended straight both ways), concatenated
+    into one arc-length table so that one np.interp evaluates any lane at any arc length."""
+
+    def __init__(self, lane_map: LaneMap):
+        self.lane_map = lane_map
+        n = len(lane_map.lanes)
+        centres = []
+        for lane in lane_map.lanes:
+            left, right = np.asarray(lane.left, float), np.asarray(lane.right, float)
+            m = max(len(left), len(right))
+            centres.append(0.5 * (_resample(left, m) + _resample(right, m)))
+        idx = lane_map.index
+        succ = [[idx[s] for s in lane.successors if s in idx] for lane in lane_map.lanes]
+        xs, ys, ss, self.start, self.end = [], [], [], np.zeros(n), np.zeros(n)
+        base = 0.0
+        for a in range(n):
+            pts = [centres[a]]
+            length = _length(centres[a])
+            seen = {a}
+            cur = a
+            while length < ROUTE_AHEAD_M and succ[cur]:
+                nxt = next((b for b in succ[cur] if b not in seen), None)
+                if nxt is None:
+                    break
+                seen.add(nxt)
+                pts.append(centres[nxt])
+                length += _length(centres[nxt])
+                cur = nxt
+            p = np.concatenate(pts)
+            keep = np.r_[True, np.hypot(*np.diff(p, axis=0).T) > 1e-6]
+            p = p[keep]
+            if len(p) < 2:
+                p = np.vstack([p, p + [1e-3, 0.0]])
+            d0 = _unit(p[1] - p[0])
+            d1 = _unit(p[-1] - p[-2])
+            p = np.vstack([p[0] - EXTEND_M * d0, p, p[-1] + EXTEND_M * d1])
+            s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(p, axis=0).T))]
+            self.start[a] = base
+            self.end[a] = base + s[-1]
+            xs.append(p[:, 0]); ys.append(p[:, 1]); ss.append(base + s)
+            base += s[-1] + 10.0                                  # a gap between routes
+        self.x = np.concatenate(xs)
+        self.y = np.concatenate(ys)
+        self.z = self.x + 1j * self.y
+        self.s = np.concatenate(ss)
+        self._count = np.array([len(v) for v in xs], dtype=np.int64)
+        self._first = np.r_[0, np.cumsum(self._count)[:-1]].astype(np.int64)
+        self._segments = []                   # per route: segment starts, vectors, squared lengths, arc lengths
+        for a in range(n):
+            z = self.z[self._first[a]:self._first[a] + self._count[a]]
+            d = np.diff(z)
+            self._segments.append((z[:-1], d, np.maximum(np.abs(d) ** 2, 1e-12),
+                                   self.s[self._first[a]:self._first[a] + self._count[a] - 1]))
+        rel = lane_map.relation_matrix
+        self.target = np.full((n, 3), -1, dtype=np.int64)
+        self.target[:, KEEP] = np.arange(n)
+        for a in range(n):
+            for c, side, code in ((LEFT, lane_map.left_index, REL_LEFT), (RIGHT, lane_map.right_index, REL_RIGHT)):
+                if side[a] >= 0:
+                    self.target[a, c] = side[a]
+                else:
+                    cand = np.flatnonzero(rel[a] == code)
+                    if cand.size:
+                        self.target[a, c] = int(cand[0])
+
+    def project(self, lane: np.ndarray, x: np.ndarray, y: np.ndarray):
+        """Global arc length, signed lateral offset (left positive) and route direction of points on
+        routes ``lane`` (aligned arrays; lane >= 0)."""
+        s = np.full(len(lane), np.nan)
+        e = np.full(len(lane), np.nan)
+        th = np.full(len(lane), np.nan)
+        q_all = x + 1j * y
+        for a in np.unique(lane):
+            sel = np.flatnonzero(lane == a)
+            p0, d, L2, s_at = self._segments[a]
+            r = q_all[sel][:, None] - p0[None, :]                                   # (n, S)
+            w = r * np.conj(d)[None, :]                                             # along + i * left
+            u = np.clip(w.real / L2[None, :], 0.0, 1.0)
+            off = r - u * d[None, :]
+            dist2 = off.real ** 2 + off.imag ** 2
+            j = np.argmin(dist2, axis=1)
+            rows = np.arange(len(sel))
+            s[sel] = s_at[j] + u[rows, j] * np.sqrt(L2[j])
+            e[sel] = np.sign(w[rows, j].imag) * np.sqrt(dist2[rows, j])
+            th[sel] = np.angle(d[j])
+        return s, e, th
+
+    def point(self, lane: np.ndarray, s: np.ndarray):
+        """Position and unit direction, as complex numbers x + iy, at global arc length s (clipped to
+        each lane's route)."""
+        lo, hi = self.start[lane], self.end[lane] - 1e-6
+        if s.ndim > lo.ndim:
+            lo, hi = lo[:, None], hi[:, None]
+        s = np.clip(s, lo, hi)
+        ds = 0.5
+        c = np.interp(s, self.s, self.z)
+        d = np.interp(s + ds, self.s, self.z) - np.interp(s - ds, self.s, self.z)
+        return c, d / np.maximum(np.abs(d), 1e-9)
+
+
+def _resample(p: np.ndarray, m: int) -> np.ndarray:
+    if len(p) == m:
+        return p
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(p, axis=0).T))]
+    t = np.linspace(0.0, s[-1], m)
+    return np.stack([np.interp(t, s, p[:, 0]), np.interp(t, s, p[:, 1])], axis=1)
+
+
+def _length(p: np.ndarray) -> float:
+    return float(np.hypot(*np.diff(p, axis=0).T).sum())
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = math.hypot(v[0], v[1])
+    return v / n if n > 1e-12 else np.array([1.0, 0.0])
+
+
+class PathPredictor:
+    def __init__(self, lane_map: LaneMap, settings: PathSettings | None = None):
+        self.settings = (settings or PathSettings()).validate()
+        self.routes = Routes(lane_map)
+
+    def predict(self, lane: np.ndarray, x: np.ndarray, y: np.ndarray, heading: np.ndarray, speed: np.ndarray,
+                prob: np.ndarray, ttlc: np.ndarray | None = None, ok: np.ndarray | None = None) -> PathSet:
+        """Paths of N vehicles (lane index on the map, position, heading [rad], speed [m/s], the three
+        probabilities, the expected time to the crossing [s] or NaN); ``ok`` (N,) which to predict."""
+        st = self.settings
+        N, K = len(lane), st.k
+        lane = np.asarray(lane, np.int64)
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        heading, speed = np.asarray(heading, float), np.asarray(speed, float)
+        p = np.asarray(prob, float)
+        ok = np.ones(N, bool) if ok is None else np.asarray(ok, bool)
+        ok = ok & (lane >= 0) & np.isfinite(x) & np.isfinite(y) & np.isfinite(speed) & np.isfinite(heading)
+        poses = np.zeros((N, 3, K, 7))
+        poses[..., 6] = 1.0
+        order = np.zeros((N, 3), dtype=np.int64)
+        count = np.zeros(N, dtype=np.int64)
+        if not ok.any() or K == 0:
+            return PathSet(poses, order, count, p, st.step_s)
+        tgt = np.where(ok[:, None], self.routes.target[np.maximum(lane, 0)], -1)        # (N, 3)
+        vi, ci = np.nonzero(tgt >= 0)                                                    # every (vehicle, path)
+        r = tgt[vi, ci]
+        t = st.step_s * np.arange(1, K + 1)
+        s0, e0, th = self.routes.project(r, x[vi], y[vi])
+        rel = np.arctan2(np.sin(heading[vi] - th), np.cos(heading[vi] - th))
+        v = np.maximum(speed[vi], 0.0)
+        de0 = v * np.sin(rel)                                                            # lateral speed, left +
+        if ttlc is None:
+            tt = np.full(len(vi), st.default_ttlc_s)
+        else:
+            tc = np.asarray(ttlc, float)[vi]
+            tt = np.where(np.isfinite(tc), np.maximum(tc, 0.0), st.default_ttlc_s)
+        D = np.where(ci == KEEP, st.keep_settle_s, np.maximum(tt + st.lc_half_s, st.step_s))
+        # where the lateral motion ends: a change keeps the vehicle's offset from its lane's centre line
+        # (vehicles do not drive on a map's centre lines; a change moves them by the lane spacing)
+        own = np.full(N, 0.0)
+        kr = ci == KEEP
+        own[vi[kr]] = np.clip(e0[kr], -st.max_offset_m, st.max_offset_m)
+        e_end = np.where(ci == KEEP, 0.0, own[vi]) if st.keep_offset else np.zeros(len(vi))
+        if st.keep_offset:
+            e_end = np.where(ci == KEEP, e0, e_end)
+        u = np.minimum(t[None, :] / D[:, None], 1.0)                                      # (m, K)
+        u2 = u * u
+        e = e_end[:, None] + (e0 - e_end)[:, None] * (2 * u2 * u - 3 * u2 + 1) + \
+            (D * de0)[:, None] * (u2 * u - 2 * u2 + u)
+        s = s0[:, None] + (v * np.cos(rel))[:, None] * t[None, :]
+        c, d = self.routes.point(r, s)
+        q = c + 1j * d * e                                                                # normal: direction x i
+        prev = np.concatenate([(x[vi] + 1j * y[vi])[:, None], q[:, :-1]], axis=1)
+        step = q - prev
+        yaw = np.where(np.abs(step) > 1e-3, np.angle(step), np.angle(d))
+        poses[vi, ci, :, 0] = q.real
+        poses[vi, ci, :, 1] = q.imag
+        poses[vi, ci, :, 5] = np.sin(0.5 * yaw)
+        poses[vi, ci, :, 6] = np.cos(0.5 * yaw)
+        # the paths of each vehicle, most probable first
+        key = np.where(tgt >= 0, np.nan_to_num(p, nan=0.0), -1.0)
+        order = np.argsort(-key, axis=1, kind="stable")
+        count = (tgt >= 0).sum(axis=1)
+        return PathSet(poses, order, count, p, st.step_s)

@@ -1,0 +1,143 @@
+"""Writing a ``driving_intention_msgs/VehicleIntentionArray`` straight to its serialized (CDR) bytes.
+
+The reverse of ros/cdr.py: instead of building a VehicleIntention object per vehicle and a Pose per
+predicted point (6,000 Python objects for 200 vehicles with paths) and letting rclpy serialize
+them, the node writes the bytes from the Answer's arrays and publishes them raw (rclpy's
+``Publisher.publish`` takes serialized bytes). Plain CDR (XCDR1, little endian, as rmw_fastrtps
+writes it): a 4-byte encapsulation header, then the fields in order, each aligned to its size
+relative to the end of that header; strings are a uint32 length counting a trailing NUL, then the
+bytes; padding is written as zeros. A test checks the bytes equal rclpy's ``serialize_message`` of the
+same answer built through convert.answer_to_msg, on arbitrary answers, except for the padding bytes
+(which rclpy leaves uninitialised) (test/test_cdr_answer.py).
+"""
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+
+_HEAD = b"\x00\x01\x00\x00"              # CDR little endian, no options
+_I32U32 = struct.Struct("<iI")
+_U32 = struct.Struct("<I")
+_STEPS = struct.Struct("<3B")
+_PAD = (b"", b"\x00", b"\x00\x00", b"\x00\x00\x00", b"\x00" * 4, b"\x00" * 5, b"\x00" * 6, b"\x00" * 7)
+
+
+class _Writer:
+    __slots__ = ("parts", "n", "pads")
+
+    def __init__(self, pads: list | None = None):
+        self.parts = [_HEAD]
+        self.n = 0                             # bytes written after the encapsulation header
+        self.pads = pads                       # (offset in the buffer, length) of every padding, if asked
+
+    def align(self, a: int) -> None:
+        pad = (-self.n) & (a - 1)
+        if pad:
+            if self.pads is not None:
+                self.pads.append((4 + self.n, pad))
+            self.parts.append(_PAD[pad])
+            self.n += pad
+
+    def raw(self, b: bytes) -> None:
+        self.parts.append(b)
+        self.n += len(b)
+
+    def string(self, s: str) -> None:
+        b = s.encode("utf-8")
+        if b"\x00" in b:                      # a C string: rclpy ends it at the first NUL too
+            b = b[:b.index(b"\x00")]
+        self.align(4)
+        self.parts.append(_U32.pack(len(b) + 1))
+        self.parts.append(b)
+        self.parts.append(b"\x00")
+        self.n += 5 + len(b)
+
+    def u32(self, v: int) -> None:
+        self.align(4)
+        self.parts.append(_U32.pack(v))
+        self.n += 4
+
+
+def _stamp(t: float) -> tuple[int, int]:
+    """(sec, nanosec) of a time in seconds, as convert.sec_to_stamp rounds it."""
+    sec = math.floor(t)
+    ns = int(round((t - sec) * 1e9))
+    if ns >= 1_000_000_000:
+        sec, ns = sec + 1, ns - 1_000_000_000
+    return int(sec), ns
+
+
+def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pads: list | None = None) -> bytes:
+    """The serialized VehicleIntentionArray of an online.Answer (header stamp sec / nanosec, frame_id):
+    one entry per identifiable vehicle, the first of an id, like convert.answer_to_msg. ``pads`` (a
+    list) receives the padding bytes' places (rclpy leaves them uninitialised; tests compare the rest)."""
+    w = _Writer(pads)
+    w.raw(_I32U32.pack(sec, nanosec))
+    w.string(frame_id)
+    w.string(model_id)
+    we = getattr(ans, "window_end", math.nan)
+    end = _I32U32.pack(sec, nanosec) if not math.isfinite(we) else _I32U32.pack(*_stamp(we))
+    keep = []
+    seen = set()
+    for i, vid in enumerate(ans.ids):
+        if isinstance(vid, str) and vid != "" and vid not in seen:
+            seen.add(vid)
+            keep.append(i)
+    w.u32(len(keep))
+    with np.errstate(over="ignore", invalid="ignore"):
+        prob = ans.prob.astype(np.float32)
+    ll = np.ascontiguousarray(ans.loglik, dtype="<f8")
+    status = ans.status.tolist()
+    intention = ans.intention.tolist()
+    obs = ans.steps_observed.tolist()
+    interp = ans.steps_interpolated.tolist()
+    ttlc = getattr(ans, "ttlc", None)
+    with np.errstate(over="ignore", invalid="ignore"):
+        ttlc = np.full(len(ans.ids), np.nan, dtype=np.float32) if ttlc is None else ttlc.astype(np.float32)
+    paths = getattr(ans, "paths", None)
+    if paths is not None:
+        with np.errstate(over="ignore"):
+            pprob = paths.prob.astype(np.float32)
+    parts = w.parts
+    pack_steps, pack_u32 = _STEPS.pack, _U32.pack
+    for i in keep:
+        w.string(ans.ids[i])
+        parts.append(bytes((status[i],)))
+        w.n += 1
+        w.string(str(ans.reason[i]))
+        parts.append(bytes((intention[i],)))
+        w.n += 1
+        w.align(4)
+        parts.append(prob[i].tobytes())
+        w.n += 12
+        w.align(8)
+        parts.append(ll[i].tobytes())
+        parts.append(end)
+        parts.append(pack_steps(9, obs[i], interp[i]))
+        w.n += 24 + 8 + 3
+        w.string(str(ans.lane_id[i]))
+        w.align(4)
+        parts.append(ttlc[i].tobytes())
+        w.n += 4
+        if paths is None:
+            parts.append(pack_u32(0))
+            w.n += 4
+            continue
+        which = paths.which(i)
+        parts.append(pack_u32(len(which)))
+        w.n += 4
+        for c in which:
+            parts.append(bytes((c,)))
+            w.n += 1
+            w.align(4)
+            parts.append(pprob[i, c].tobytes())
+            parts.append(paths.step_bytes)
+            parts.append(pack_u32(paths.k))
+            w.n += 16
+            if paths.k:
+                w.align(8)
+                parts.append(paths.pose_bytes(i, c))
+                w.n += 56 * paths.k
+    return b"".join(parts)
