@@ -31,7 +31,7 @@ from .baselines import heuristic_predict
 from .evaluation import HORIZONS_S
 from .features import columns
 from .predicted_paths import KEEP, PathPredictor, PathSettings
-from .samples import SampleSet
+from .samples import STEP_S, SampleSet
 from .windows import grid_states
 
 FDE_AT_S = (1.0, 2.0, 3.0)
@@ -63,8 +63,10 @@ def evaluate(scenes, samples: SampleSet, prob: np.ndarray, ttlc: np.ndarray,
             st = grid_states(tr, t0)               # heading and speed smoothed as the features are
             st.x, st.y = np.interp(t0, tr.t, tr.x), np.interp(t0, tr.t, tr.y)   # the position itself not
             lane = sc.lane_map.locate(st.x, st.y).lane
+            t_first = t0 - (samples.X.shape[1] - 1) * STEP_S
+            first = sc.lane_map.locate(np.interp(t_first, tr.t, tr.x), np.interp(t_first, tr.t, tr.y)).lane
             ok = st.covered & (lane >= 0) & np.all(np.isfinite(prob[r]), axis=1)
-            paths = pp.predict(lane, st.x, st.y, st.heading, st.speed, prob[r], ttlc[r], ok=ok)
+            paths = pp.predict(lane, st.x, st.y, st.heading, st.speed, prob[r], ttlc[r], ok=ok, origin=first)
             for j, h in enumerate(FDE_AT_S):
                 tt = t0 + h
                 have = ok & (tt <= tr.t[-1] + 1e-6)

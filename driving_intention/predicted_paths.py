@@ -36,8 +36,11 @@ EXTEND_M = 2000.0             # straight extension beyond a route's end (and bef
 class PathSettings:
     horizon_s: float = 5.0
     step_s: float = 0.5
-    lc_half_s: float = 1.9        # crossing -> settled in the new lane: median of 128 shared lane changes
-    #                               (scripts/lane_change_duration.py; CSV 1.9 s, CommonRoad 1.9 s)
+    lc_half_s: float = 4.0        # the lateral motion's time after the crossing. Measured settling (within
+    #   0.3 m of the new lane's centre) takes 1.9 s (median of 128 shared lane changes,
+    #   scripts/lane_change_duration.py), but paths that slow fit the vehicles' positions better: chosen on
+    #   the CSV set's final displacement errors among 1.9, 3, 4 and 6 s (docs/paths/README.md); 6 s was
+    #   0.01-0.07 m better still, but its paths do not reach the new lane within the 5 s horizon
     keep_settle_s: float = 3.0    # keep: the time to settle on the lane's centre line
     default_ttlc_s: float = 1.0   # a change with no time-to-crossing estimate
     keep_offset: bool = True      # keep the vehicle's offset from its lane's centre line (a change: from the
@@ -213,9 +216,13 @@ class PathPredictor:
         self.routes = Routes(lane_map)
 
     def predict(self, lane: np.ndarray, x: np.ndarray, y: np.ndarray, heading: np.ndarray, speed: np.ndarray,
-                prob: np.ndarray, ttlc: np.ndarray | None = None, ok: np.ndarray | None = None) -> PathSet:
+                prob: np.ndarray, ttlc: np.ndarray | None = None, ok: np.ndarray | None = None,
+                origin: np.ndarray | None = None) -> PathSet:
         """Paths of N vehicles (lane index on the map, position, heading [rad], speed [m/s], the three
-        probabilities, the expected time to the crossing [s] or NaN); ``ok`` (N,) which to predict."""
+        probabilities, the expected time to the crossing [s] or NaN); ``ok`` (N,) which to predict.
+        ``origin`` (N,): the lane at the window's first step. A vehicle that crossed into ``lane`` from
+        its neighbour ``origin`` during the window is finishing that change: the path of that direction
+        ends in ``lane`` itself (the model calls the change it sees, not a second one)."""
         st = self.settings
         N, K = len(lane), st.k
         lane = np.asarray(lane, np.int64)
@@ -231,6 +238,12 @@ class PathPredictor:
         if not ok.any() or K == 0:
             return PathSet(poses, order, count, p, st.step_s)
         tgt = np.where(ok[:, None], self.routes.target[np.maximum(lane, 0)], -1)        # (N, 3)
+        if origin is not None:
+            o = np.asarray(origin, np.int64)
+            moved = ok & (o >= 0) & (o != lane)
+            for c in (LEFT, RIGHT):
+                fin = moved & (self.routes.target[np.maximum(o, 0), c] == lane)    # crossed from o towards c
+                tgt[fin, c] = lane[fin]
         vi, ci = np.nonzero(tgt >= 0)                                                    # every (vehicle, path)
         r = tgt[vi, ci]
         t = st.step_s * np.arange(1, K + 1)

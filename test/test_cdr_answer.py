@@ -68,6 +68,8 @@ def test_written_bytes_equal_rclpy_serializer(vs, sec, ns, frame, model_id, wind
         assert got[at:at + n] == b"\x00" * n
         ref[at:at + n] = masked[at:at + n]
     assert bytes(ref) == got
+    with np.errstate(over="ignore", invalid="ignore"):
+        assert encode_answer(ans, sec, ns, frame, model_id) == got      # the node's fast path: the same bytes
     back = deserialize_message(got, VehicleIntentionArray)
     assert back.model_id == model_id.split("\x00")[0] and back.header.frame_id == frame.split("\x00")[0]
 

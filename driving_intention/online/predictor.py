@@ -112,13 +112,14 @@ class Answer:
     ttlc: np.ndarray | None = None    # expected time to the line crossing [s]; NaN: keep most likely / no answer
     lane_index: np.ndarray | None = None   # lane (index into the lane map) at the window end; -1: none
     speed: np.ndarray | None = None   # speed at the window end (the feature v) [m/s]
+    origin_lane: np.ndarray | None = None  # lane at the window's first covered step; -1: none
     paths: object | None = None       # predicted_paths.PathSet when the predictor makes paths
 
 
 def _fill(ans: Answer, idx: np.ndarray, part: Answer) -> None:
     """Put the answers of a part (aligned with ``idx``) into ``ans``."""
     for name in ("status", "intention", "prob", "loglik", "steps_observed", "steps_interpolated", "x", "y", "heading",
-                 "ttlc", "lane_index", "speed"):
+                 "ttlc", "lane_index", "speed", "origin_lane"):
         getattr(ans, name)[idx] = getattr(part, name)
     for j, i in enumerate(idx):
         ans.reason[i] = part.reason[j]
@@ -167,7 +168,7 @@ class OnlinePredictor:
         if speed_fallback is not None:
             speed = np.where(np.isfinite(speed), speed, speed_fallback)
         ans.paths = self.paths.predict(ans.lane_index, ans.x, ans.y, ans.heading, speed, ans.prob, ans.ttlc,
-                                       ok=ans.status == STATUS_OK)
+                                       ok=ans.status == STATUS_OK, origin=ans.origin_lane)
 
     # settings a running predictor can change (the node's live parameters); the others shape its state
     FIXED = ("step_s", "window_steps", "smooth_s", "grid_s", "history_len", "region")
@@ -590,7 +591,8 @@ class OnlinePredictor:
         return Answer(t, [None] * N, status, reason, np.where(good, best, UNKNOWN), prob, ll,
                       n_exact, n_cov - n_exact, lane_ids, window_end=float(kk[0, -1] * cfg.grid_s) if N else math.nan,
                       x=end.x if end else nan, y=end.y if end else nan, heading=end.heading if end else nan,
-                      ttlc=ttlc, lane_index=np.where(on_map, lane, -1).astype(np.int64), speed=speed)
+                      ttlc=ttlc, lane_index=np.where(on_map, lane, -1).astype(np.int64), speed=speed,
+                      origin_lane=first_lane)
 
     def _intention(self, slots, prob, good) -> np.ndarray:
         H = self.history
@@ -613,7 +615,8 @@ class OnlinePredictor:
                       np.full(n, UNKNOWN, dtype=np.int64), np.full((n, 3), np.nan), np.full((n, 3), np.nan),
                       np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), [""] * n,
                       x=np.full(n, np.nan), y=np.full(n, np.nan), heading=np.full(n, np.nan),
-                      ttlc=np.full(n, np.nan), lane_index=np.full(n, -1, dtype=np.int64), speed=np.full(n, np.nan))
+                      ttlc=np.full(n, np.nan), lane_index=np.full(n, -1, dtype=np.int64), speed=np.full(n, np.nan),
+                      origin_lane=np.full(n, -1, dtype=np.int64))
 
     def _reject_message(self, stamp, batch: Batch, reason: str, cause: str | None = None) -> Answer:
         ans = self._blank(stamp, batch.ids, [reason] * len(batch))

@@ -69,6 +69,59 @@ def _stamp(t: float) -> tuple[int, int]:
     return int(sec), ns
 
 
+class _Tails:
+    """Every vehicle's last fields -- time_to_lane_change_s, the path count and its PredictedPaths --
+    written for all vehicles at once with numpy; the per-vehicle loop only slices them. A path block's
+    padding depends on where it starts modulo 8: from an 8-aligned start (A) the 20 bytes of intention,
+    pad, probability, time_step and pose count are followed by 4 bytes of padding, from a start at 4
+    modulo 8 (B) by none; the poses (56 bytes each) keep every later path 8-aligned (A)."""
+
+    def __init__(self, paths, pprob, ttlc):
+        N, k = paths.poses.shape[0], paths.k
+        head = np.zeros((N, 3, 24), np.uint8)
+        head[:, :, 0] = np.arange(3, dtype=np.uint8)[None, :]
+        head[:, :, 4:8] = np.ascontiguousarray(pprob, dtype="<f4").view(np.uint8).reshape(N, 3, 4)
+        head[:, :, 8:16] = np.frombuffer(paths.step_bytes, np.uint8)
+        head[:, :, 16:20] = np.frombuffer(_U32.pack(k), np.uint8)
+        poses = np.ascontiguousarray(paths.poses, dtype="<f8").view(np.uint8).reshape(N, 3, 56 * k)
+        count = np.asarray(paths.count, np.int64)
+        vi = np.repeat(np.arange(N), count)
+        first = np.r_[0, np.cumsum(count)[:-1]]
+        ci = paths.order[vi, np.arange(len(vi)) - first[vi]]
+        self.la = 24 + 56 * k
+        self.a = np.concatenate([head[vi, ci], poses[vi, ci]], axis=1).tobytes()          # (M, la) A blocks
+        has = count > 0
+        fv = np.flatnonzero(has)
+        f_ci = paths.order[fv, 0]
+        self.lb = 20 + 56 * k
+        self.b = np.concatenate([head[fv, f_ci, :20], poses[fv, f_ci]], axis=1).tobytes()  # first paths, B
+        self.b_at = np.full(N, -1, np.int64)
+        self.b_at[fv] = np.arange(fv.size) * self.lb
+        self.a_at = (first * self.la).tolist()
+        self.b_at = self.b_at.tolist()
+        self.count = count.tolist()
+        heads = np.zeros((N, 8), np.uint8)
+        heads[:, :4] = np.ascontiguousarray(ttlc, dtype="<f4").view(np.uint8).reshape(N, 4)
+        heads[:, 4:8] = count.astype("<u4").view(np.uint8).reshape(N, 4)
+        self.heads = heads.tobytes()
+
+    def append(self, parts: list, i: int, n: int) -> int:
+        """Append vehicle i's tail for a start at offset n (4-aligned); returns its length."""
+        parts.append(self.heads[8 * i:8 * i + 8])
+        c = self.count[i]
+        if not c:
+            return 8
+        a0 = self.a_at[i]
+        if n % 8 == 0:
+            parts.append(self.a[a0:a0 + c * self.la])
+            return 8 + c * self.la
+        b0 = self.b_at[i]
+        parts.append(self.b[b0:b0 + self.lb])
+        if c > 1:
+            parts.append(self.a[a0 + self.la:a0 + c * self.la])
+        return 8 + self.lb + (c - 1) * self.la
+
+
 def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pads: list | None = None) -> bytes:
     """The serialized VehicleIntentionArray of an online.Answer (header stamp sec / nanosec, frame_id):
     one entry per identifiable vehicle, the first of an id, like convert.answer_to_msg. ``pads`` (a
@@ -102,6 +155,7 @@ def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pad
             pprob = paths.prob.astype(np.float32)
     parts = w.parts
     pack_steps, pack_u32 = _STEPS.pack, _U32.pack
+    fast = _Tails(paths, pprob, ttlc) if paths is not None and paths.k and pads is None else None
     for i in keep:
         w.string(ans.ids[i])
         parts.append(bytes((status[i],)))
@@ -119,6 +173,9 @@ def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pad
         w.n += 24 + 8 + 3
         w.string(str(ans.lane_id[i]))
         w.align(4)
+        if fast is not None:                   # ttlc, the path count and the paths, prebuilt (_Tails)
+            w.n += fast.append(parts, i, w.n)
+            continue
         parts.append(ttlc[i].tobytes())
         w.n += 4
         if paths is None:
