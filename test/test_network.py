@@ -156,7 +156,7 @@ def test_every_ros_start_in_python_goes_through_ros_env():
     assert not bad, "ROS started without ros_env:\n" + "\n".join(f"  {f}:{ln} {w}: {why}" for f, ln, w, _, why in bad)
     found = {(f, w) for f, _, w, _, _ in sites}
     # the scan is not vacuous: it sees the known harnesses
-    for f in ("driving_intention/bench.py", "driving_intention/ros/replay.py", "driving_intention/ros/node.py",
+    for f in ("driving_intention/bench.py", "driving_intention/ros/replay.py", "driving_intention/ros/spin.py",
               "driving_intention/ros/sumo_feed.py", "driving_intention/soak.py", "test/conftest.py"):
         assert (f, "rclpy.init") in found, f
     # every process of an executable of this package starts in launcher.RosProcess (tests included)
