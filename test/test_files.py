@@ -235,6 +235,12 @@ def test_degenerate_lane_maps_are_refused(tmp_path, name, lanes, msg):
     (_map_text([_lane()], frame_id=5), "'frame_id' must be a string"),
     ('{"format": ', "not valid YAML/JSON"),
     ('{"lanes": ' + "[" * 50_000 + "]" * 50_000 + "}", "not valid YAML/JSON|nested|recursion"),
+    # files that are no lane map still fail when defects are repaired (test_lanelet2_map.py)
+    ("just some text\n", "expected a mapping"),
+    ("name: a config, not a map\nlanes: 3\n", "'format' must be"),
+    ('{"format": "driving_intention/lane_map", "version": 1, "lanes": [{"id": "a", "left_bound": [[0, 0], '
+     '[2e8, 0]], "right_bound": [[0, -3], [2e8, -3]]}, {"id": "b", "left_bound": [[0, -3], [9, -3]], '
+     '"right_bound": [[0, -6], [9, -6]]}]}', "beyond"),
 ])
 def test_malformed_lane_map_files_are_refused(tmp_path, text, msg):
     p = tmp_path / ("bad.json" if text.startswith("{") else "bad.yaml")

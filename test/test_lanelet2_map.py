@@ -566,20 +566,6 @@ def test_a_map_whose_every_lane_is_broken_is_refused(tmp_path, source):
     assert {"yaml": "m.json", "commonroad": "scene.xml", "lanelet2": "m.osm"}[source] in str(e.value)
 
 
-@pytest.mark.parametrize("text, msg", [
-    ("just some text\n", "expected a mapping"),
-    ("name: a config, not a map\nlanes: 3\n", "'format' must be"),
-    ('{"format": "driving_intention/lane_map", "version": 1, "lanes": [{"id": "a", "left_bound": [[0, 0], '
-     '[2e8, 0]], "right_bound": [[0, -3], [2e8, -3]]}, {"id": "b", "left_bound": [[0, -3], [9, -3]], '
-     '"right_bound": [[0, -6], [9, -6]]}]}', "beyond"),
-])
-def test_files_that_are_not_lane_maps_still_fail(tmp_path, text, msg):
-    p = tmp_path / ("m.json" if text.startswith("{") else "m.yaml")
-    p.write_text(text)
-    with pytest.raises(LaneMapError, match=msg):
-        LaneMap.load(p)
-
-
 def test_bundled_map_and_commonroad_scenes_need_no_repair_beyond_repeated_points(commonroad_dir):
     """The bundled map loads without a note; the US-101 CommonRoad scenes only have repeated points removed
     (which the loader always did): no lane left out, no link added."""
