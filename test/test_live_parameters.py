@@ -61,6 +61,18 @@ def test_ros2_param_set_over_dds(ros):
         r = set_parameters(c.node, target, {"log_prior": [0.0, 0.0, 0.0]})
         assert r[0].successful
 
+        # predicted paths: on by default, switched off from the next cycle
+        assert all(len(v.paths) == 3 for v in after.values())       # lanes 2 and 3: both neighbours
+        assert set_parameters(c.node, target, {"publish_paths": False, "path_horizon_s": 3.0})[0].successful
+        c.publish(frame(5.15))
+        nop = by_id(c.wait_answers(len(stamps) + 2)[-1])
+        assert all(v.status == 0 and v.paths == [] for v in nop.values())
+        assert set_parameters(c.node, target, {"publish_paths": True})[0].successful
+        c.publish(frame(5.18))
+        short = by_id(c.wait_answers(len(stamps) + 3)[-1])
+        assert all(len(p.poses) == 6 for v in short.values() for p in v.paths)   # 3.0 s / 0.5 s
+        stamps = stamps + [5.15, 5.18]
+
         # max_vehicles 1: the second vehicle is answered as invalid input from the next cycle
         assert set_parameters(c.node, target, {"max_vehicles": 1})[0].successful
         c.publish(frame(5.2))
