@@ -1,6 +1,6 @@
 # The bundled default predictor (make default-model): HMMs per intention and band of prediction
 # times, read through a calibrated decision (logistic regression + MLP members) that also reads the
-# speed v. See README "Prediction quality".
+# speed v. See docs/quality.md.
 name: default
 kind: continuous
 feature_set: target.v2          # v, theta, d1, d2 + lateral speed vlat

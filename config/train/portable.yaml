@@ -1,6 +1,6 @@
 # The bundled portable predictor (make portable-model): the default without the speed v anywhere,
 # for roads and simulators whose speed levels differ from NGSIM US-101 (the demo's SUMO traffic).
-# See README "Prediction quality".
+# See docs/quality.md.
 name: portable
 kind: continuous
 feature_set: target.v2          # v, theta, d1, d2 + lateral speed vlat
