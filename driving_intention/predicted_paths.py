@@ -30,6 +30,7 @@ from .lanes import REL_LEFT, REL_RIGHT, LaneMap
 LEFT, RIGHT, KEEP = 0, 1, 2
 ROUTE_AHEAD_M = 400.0         # routes follow successors this far (beyond: straight on)
 EXTEND_M = 2000.0             # straight extension beyond a route's end (and before its start)
+BATCH_PROJECT_MAX = 200_000   # (pairs x route segments) up to which all pairs are projected in one batch
 
 
 @dataclass
@@ -71,6 +72,7 @@ class PathSet:
     count: np.ndarray
     prob: np.ndarray
     step_s: float
+    blocks: np.ndarray | None = None   # (N, 3, 3 + 7 K): 3 spare slots, then ``poses`` (poses is a view of it)
 
     def which(self, i: int) -> list:
         return self.order[i, :self.count[i]].tolist()
@@ -146,6 +148,15 @@ class Routes:
             d = np.diff(z)
             self._segments.append((z[:-1], d, np.maximum(np.abs(d) ** 2, 1e-12),
                                    self.s[self._first[a]:self._first[a] + self._count[a] - 1]))
+        # the same, padded to the longest route: one batch for all (vehicle, path) pairs when that is small
+        smax = max(len(g[0]) for g in self._segments)
+        self._pad = np.full((n, smax), 1e12 + 0j)                 # padding: a point nobody is near
+        self._pad_d = np.full((n, smax), 1.0 + 0j)
+        self._pad_L2 = np.ones((n, smax))
+        self._pad_s = np.zeros((n, smax))
+        for a, (p0, d, L2, s_at) in enumerate(self._segments):
+            self._pad[a, :len(p0)], self._pad_d[a, :len(p0)] = p0, d
+            self._pad_L2[a, :len(p0)], self._pad_s[a, :len(p0)] = L2, s_at
         rel = lane_map.relation_matrix
         self.target = np.full((n, 3), -1, dtype=np.int64)
         self.target[:, KEEP] = np.arange(n)
@@ -161,10 +172,12 @@ class Routes:
     def project(self, lane: np.ndarray, x: np.ndarray, y: np.ndarray):
         """Global arc length, signed lateral offset (left positive) and route direction of points on
         routes ``lane`` (aligned arrays; lane >= 0)."""
+        q_all = x + 1j * y
+        if len(lane) * self._pad.shape[1] <= BATCH_PROJECT_MAX:
+            return self._project_batch(lane, q_all)
         s = np.full(len(lane), np.nan)
         e = np.full(len(lane), np.nan)
         th = np.full(len(lane), np.nan)
-        q_all = x + 1j * y
         for a in np.unique(lane):
             sel = np.flatnonzero(lane == a)
             p0, d, L2, s_at = self._segments[a]
@@ -179,6 +192,20 @@ class Routes:
             e[sel] = np.sign(w[rows, j].imag) * np.sqrt(dist2[rows, j])
             th[sel] = np.angle(d[j])
         return s, e, th
+
+    def _project_batch(self, lane: np.ndarray, q: np.ndarray):
+        p0, d, L2 = self._pad[lane], self._pad_d[lane], self._pad_L2[lane]              # (m, S)
+        r = q[:, None] - p0
+        w = r * np.conj(d)
+        u = np.clip(w.real / L2, 0.0, 1.0)
+        off = r - u * d
+        dist2 = off.real ** 2 + off.imag ** 2
+        j = np.argmin(dist2, axis=1)
+        rows = np.arange(len(lane))
+        dj = d[rows, j]
+        s = self._pad_s[lane, j] + u[rows, j] * np.sqrt(L2[rows, j])
+        e = np.sign(w[rows, j].imag) * np.sqrt(dist2[rows, j])
+        return s, e, np.angle(dj)
 
     def point(self, lane: np.ndarray, s: np.ndarray):
         """Position and unit direction, as complex numbers x + iy, at global arc length s (clipped to
@@ -231,16 +258,20 @@ class PathPredictor:
         p = np.asarray(prob, float)
         ok = np.ones(N, bool) if ok is None else np.asarray(ok, bool)
         ok = ok & (lane >= 0) & np.isfinite(x) & np.isfinite(y) & np.isfinite(speed) & np.isfinite(heading)
-        poses = np.zeros((N, 3, K, 7))
+        # per path 3 spare float64 slots (room for a serializer's 24-byte header, ros/cdr_answer.py), then
+        # the poses: one array a writer can hand over as it is
+        blocks = np.zeros((N, 3, 3 + 7 * K))
+        poses = blocks[:, :, 3:].reshape(N, 3, K, 7)
         poses[..., 6] = 1.0
         order = np.zeros((N, 3), dtype=np.int64)
         count = np.zeros(N, dtype=np.int64)
         if not ok.any() or K == 0:
-            return PathSet(poses, order, count, p, st.step_s)
+            return PathSet(poses, order, count, p, st.step_s, blocks)
         tgt = np.where(ok[:, None], self.routes.target[np.maximum(lane, 0)], -1)        # (N, 3)
+        moved = np.zeros(N, bool)
         if origin is not None:
             o = np.asarray(origin, np.int64)
-            moved = ok & (o >= 0) & (o != lane)
+            moved = ok & (o >= 0) & (o != lane) & (self.routes.target[np.maximum(o, 0), :2] == lane[:, None]).any(1)
             for c in (LEFT, RIGHT):
                 fin = moved & (self.routes.target[np.maximum(o, 0), c] == lane)    # crossed from o towards c
                 tgt[fin, c] = lane[fin]
@@ -265,6 +296,9 @@ class PathPredictor:
         e_end = np.where(ci == KEEP, 0.0, own[vi]) if st.keep_offset else np.zeros(len(vi))
         if st.keep_offset:
             e_end = np.where(ci == KEEP, e0, e_end)
+        # a vehicle that changed lanes during the window settles on its new lane's centre line (its offset
+        # now is what is left of the change, not where it drives)
+        e_end = np.where(moved[vi], 0.0, e_end)
         u = np.minimum(t[None, :] / D[:, None], 1.0)                                      # (m, K)
         u2 = u * u
         e = e_end[:, None] + (e0 - e_end)[:, None] * (2 * u2 * u - 3 * u2 + 1) + \
@@ -274,13 +308,18 @@ class PathPredictor:
         q = c + 1j * d * e                                                                # normal: direction x i
         prev = np.concatenate([(x[vi] + 1j * y[vi])[:, None], q[:, :-1]], axis=1)
         step = q - prev
-        yaw = np.where(np.abs(step) > 1e-3, np.angle(step), np.angle(d))
-        poses[vi, ci, :, 0] = q.real
-        poses[vi, ci, :, 1] = q.imag
-        poses[vi, ci, :, 5] = np.sin(0.5 * yaw)
-        poses[vi, ci, :, 6] = np.cos(0.5 * yaw)
+        n = np.abs(step)
+        w = np.where(n > 1e-3, step / np.maximum(n, 1e-12), d)                            # unit direction
+        out = np.empty((len(vi), K, 7))
+        out[:, :, 0] = q.real
+        out[:, :, 1] = q.imag
+        out[:, :, 2:5] = 0.0
+        # the yaw's quaternion from its cosine and sine: (0, 0, sin(yaw / 2), cos(yaw / 2))
+        out[:, :, 5] = np.copysign(np.sqrt(np.maximum(0.5 * (1.0 - w.real), 0.0)), w.imag)
+        out[:, :, 6] = np.sqrt(np.maximum(0.5 * (1.0 + w.real), 0.0))
+        poses[vi, ci] = out
         # the paths of each vehicle, most probable first
         key = np.where(tgt >= 0, np.nan_to_num(p, nan=0.0), -1.0)
         order = np.argsort(-key, axis=1, kind="stable")
         count = (tgt >= 0).sum(axis=1)
-        return PathSet(poses, order, count, p, st.step_s)
+        return PathSet(poses, order, count, p, st.step_s, blocks)

@@ -71,39 +71,38 @@ def _stamp(t: float) -> tuple[int, int]:
 
 class _Tails:
     """Every vehicle's last fields -- time_to_lane_change_s, the path count and its PredictedPaths --
-    written for all vehicles at once with numpy; the per-vehicle loop only slices them. A path block's
+    written for all vehicles at once with numpy (the path predictor leaves 24 bytes free before each
+    path's poses for this); the per-vehicle loop only slices them. A path block's
     padding depends on where it starts modulo 8: from an 8-aligned start (A) the 20 bytes of intention,
     pad, probability, time_step and pose count are followed by 4 bytes of padding, from a start at 4
     modulo 8 (B) by none; the poses (56 bytes each) keep every later path 8-aligned (A)."""
 
     def __init__(self, paths, pprob, ttlc):
         N, k = paths.poses.shape[0], paths.k
-        head = np.zeros((N, 3, 24), np.uint8)
+        blocks = paths.blocks
+        if blocks is None:                     # a PathSet made elsewhere: lay its poses out the same way
+            blocks = np.zeros((N, 3, 3 + 7 * k))
+            blocks[:, :, 3:] = paths.poses.reshape(N, 3, 7 * k)
+        u8 = blocks.view(np.uint8)             # (N, 3, 24 + 56 k): the A block of every (vehicle, intention)
+        head = u8[:, :, :24]
+        head[...] = 0
         head[:, :, 0] = np.arange(3, dtype=np.uint8)[None, :]
         head[:, :, 4:8] = np.ascontiguousarray(pprob, dtype="<f4").view(np.uint8).reshape(N, 3, 4)
         head[:, :, 8:16] = np.frombuffer(paths.step_bytes, np.uint8)
         head[:, :, 16:20] = np.frombuffer(_U32.pack(k), np.uint8)
-        poses = np.ascontiguousarray(paths.poses, dtype="<f8").view(np.uint8).reshape(N, 3, 56 * k)
         count = np.asarray(paths.count, np.int64)
         vi = np.repeat(np.arange(N), count)
         first = np.r_[0, np.cumsum(count)[:-1]]
         ci = paths.order[vi, np.arange(len(vi)) - first[vi]]
         self.la = 24 + 56 * k
-        self.a = np.concatenate([head[vi, ci], poses[vi, ci]], axis=1).tobytes()          # (M, la) A blocks
-        has = count > 0
-        fv = np.flatnonzero(has)
-        f_ci = paths.order[fv, 0]
-        self.lb = 20 + 56 * k
-        self.b = np.concatenate([head[fv, f_ci, :20], poses[fv, f_ci]], axis=1).tobytes()  # first paths, B
-        self.b_at = np.full(N, -1, np.int64)
-        self.b_at[fv] = np.arange(fv.size) * self.lb
+        # every path's A block, vehicle by vehicle, most probable first (memoryview: slices do not copy)
+        self.a = memoryview(np.ascontiguousarray(u8[vi, ci]).reshape(-1))
         self.a_at = (first * self.la).tolist()
-        self.b_at = self.b_at.tolist()
         self.count = count.tolist()
         heads = np.zeros((N, 8), np.uint8)
         heads[:, :4] = np.ascontiguousarray(ttlc, dtype="<f4").view(np.uint8).reshape(N, 4)
         heads[:, 4:8] = count.astype("<u4").view(np.uint8).reshape(N, 4)
-        self.heads = heads.tobytes()
+        self.heads = memoryview(heads.reshape(-1))
 
     def append(self, parts: list, i: int, n: int) -> int:
         """Append vehicle i's tail for a start at offset n (4-aligned); returns its length."""
@@ -111,15 +110,13 @@ class _Tails:
         c = self.count[i]
         if not c:
             return 8
-        a0 = self.a_at[i]
+        a0, la = self.a_at[i], self.la
         if n % 8 == 0:
-            parts.append(self.a[a0:a0 + c * self.la])
-            return 8 + c * self.la
-        b0 = self.b_at[i]
-        parts.append(self.b[b0:b0 + self.lb])
-        if c > 1:
-            parts.append(self.a[a0 + self.la:a0 + c * self.la])
-        return 8 + self.lb + (c - 1) * self.la
+            parts.append(self.a[a0:a0 + c * la])
+            return 8 + c * la
+        parts.append(self.a[a0:a0 + 20])       # the first path starts at 4 modulo 8: no padding before
+        parts.append(self.a[a0 + 24:a0 + c * la])   # its poses (a B block), the others as they are
+        return 8 + c * la - 4
 
 
 def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pads: list | None = None) -> bytes:
