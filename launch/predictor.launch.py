@@ -33,6 +33,8 @@ ARGUMENTS = (
                        "config/models/default.npz)"),
     ("lane_map_file", "", "lane map (YAML/JSON, absolute or relative to the package's config/); empty = the "
                           "parameter file's lane_map_file"),
+    ("lanelet2_origin", "", "latitude,longitude of the UTM origin of a Lanelet2 lane_map_file (.osm), e.g. "
+                            "35.68,139.77; empty = the parameter file's lanelet2_origin (docs/lanelet2.md)"),
     ("input_topic", INPUT_TOPIC, "topic the TrackedVehicleArray input comes on (a remap of tracked_vehicles)"),
     ("output_topic", OUTPUT_TOPIC, "topic the VehicleIntentionArray output goes to (a remap of vehicle_intentions)"),
     ("lifecycle", "false", "true: start the managed node predictor_lifecycle (unconfigured; bring it up with "
@@ -46,6 +48,8 @@ def _predictor(context):
     for key in ("model_file", "lane_map_file"):
         if arg[key]:
             overrides[key] = arg[key]
+    if arg["lanelet2_origin"].strip():
+        overrides["lanelet2_origin"] = [float(v) for v in arg["lanelet2_origin"].split(",")]
     remaps = [(a, b) for a, b in ((INPUT_TOPIC, arg["input_topic"]), (OUTPUT_TOPIC, arg["output_topic"])) if a != b]
     common = dict(package="driving_intention", name=NODE_NAME, namespace=arg["namespace"], output="screen",
                   emulate_tty=True, parameters=[arg["params_file"], overrides], remappings=remaps,

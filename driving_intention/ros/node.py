@@ -298,6 +298,8 @@ class PredictorShell:
         self.predictor.set_lane_map(new)
         self.get_logger().info(f"lane map replaced by {new.name!r} ({len(new.lanes)} lanes) from "
                                f"{self.map_sub.topic_name}; all windows restarted")
+        for note in new.notes():              # defects repaired or lanes left out: one line per lane
+            self.get_logger().warning(f"lane map on {self.map_sub.topic_name}: {note}")
 
     def _on_array(self, msg) -> None:
         """One TrackedVehicleArray: its serialized bytes (the subscription is raw, ros/cdr.py) or a message."""
