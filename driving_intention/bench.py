@@ -17,6 +17,8 @@ Each benchmark prints its figures and they all go into one JSON (with the machin
 ``memory``      the node's RSS before traffic and with 200 vehicles tracked, and per vehicle.
 ``training``    wall time to train the default model on all shared data.
 ``replay``      offline evaluation and live replay speed as multiples of real time.
+``partition``   throughput of 1 predictor and of 2 (vehicle_partition 0/2, 1/2) on one feed of 2,000
+                vehicles: messages per second until every predictor answered the last.
 ``startup``     wall time from starting the installed ``predictor`` executable to its "predictor ready"
                 line (target: under 3 s), and from SIGTERM to its exit; the same for
                 ``predictor_lifecycle`` driven through configure and activate over DDS.
@@ -434,7 +436,78 @@ def bench_startup(quick: bool) -> dict:
     return out
 
 
-BENCHES = ("scoring", "node_cycle", "e2e", "training", "replay", "startup")
+def bench_partition(quick: bool, n: int = 2000) -> dict:
+    """Throughput of 1 predictor and of 2 with vehicle_partition 0/2 and 1/2 on one feed of n vehicles:
+    messages published back to back (reliable, none lost), until every predictor answered the last."""
+    from . import ros_env
+    domain = ros_env.apply()
+    import rclpy
+    from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+
+    from .ros.launcher import Predictor
+
+    count = 12 if quick else 40
+    warm = 6
+    print(f"partition: building {count} messages of {n} vehicles ...", flush=True)
+    msgs = [serialize_message(m) for m in _messages(n, count + warm, seed=5)]
+    rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=count + warm)
+    rclpy.init()
+    out = {"vehicles": n, "messages": count}
+    try:
+        for parts in (1, 2):
+            ns = f"/benchpart{os.getpid()}_{parts}"
+            procs = [Predictor({"input_topic": f"{ns}/in", "output_topic": f"{ns}/out{i}",
+                                "markers_topic": f"{ns}/markers{i}", "diagnostics_topic": f"{ns}/diag{i}",
+                                "input_qos": "reliable", "input_qos_depth": count + warm, "lane_map_topic": "",
+                                "max_vehicles": max(2000, n), "vehicle_partition": f"{i}/{parts}"}, domain_id=domain)
+                     for i in range(parts)]
+            cli = rclpy.create_node(f"bench_partition_{os.getpid()}_{parts}")
+            done = [[] for _ in range(parts)]
+            for i in range(parts):
+                cli.create_subscription(VehicleIntentionArray, f"{ns}/out{i}",
+                                        lambda raw, i=i: done[i].append(time.perf_counter()), rel, raw=True)
+            pub = cli.create_publisher(TrackedVehicleArray, f"{ns}/in", rel)
+            try:
+                for p in procs:
+                    p.start()
+                for p in procs:
+                    p.wait_ready(60)
+                deadline = time.time() + 30
+                while (pub.get_subscription_count() < parts or any(cli.count_publishers(f"{ns}/out{i}") == 0
+                                                                   for i in range(parts))) and time.time() < deadline:
+                    rclpy.spin_once(cli, timeout_sec=0.05)
+                for raw in msgs[:warm]:                       # warm-up: windows fill, caches warm
+                    pub.publish(raw)
+                    rclpy.spin_once(cli, timeout_sec=0.2)
+                while any(len(d) < warm for d in done) and time.time() < deadline + 60:
+                    rclpy.spin_once(cli, timeout_sec=0.05)
+                t0 = time.perf_counter()
+                for raw in msgs[warm:]:
+                    pub.publish(raw)
+                end = time.time() + 120
+                while any(len(d) < warm + count for d in done) and time.time() < end:
+                    rclpy.spin_once(cli, timeout_sec=0.02)
+                last = max(d[-1] for d in done)
+                answered = min(len(d) for d in done) - warm
+            finally:
+                cli.destroy_node()
+                for p in procs:
+                    p.stop()
+            rate = answered / (last - t0)
+            out[f"processes_{parts}"] = {"messages_per_s": round(rate, 2), "vehicles_per_s": round(rate * n),
+                                         "answered": answered}
+            print(f"partition {parts} process(es), {n} vehicles: {rate:.2f} messages/s = {rate * n:.0f} vehicle "
+                  f"answers/s ({answered} of {count} messages answered by every process)", flush=True)
+    finally:
+        rclpy.try_shutdown()
+    out["speedup"] = round(out["processes_2"]["messages_per_s"] / out["processes_1"]["messages_per_s"], 2)
+    print(f"partition: 2 processes / 1 = {out['speedup']:.2f}x", flush=True)
+    return out
+
+
+BENCHES = ("scoring", "node_cycle", "e2e", "training", "replay", "startup", "partition")
 
 
 def cmd_bench(a) -> int:
@@ -464,6 +537,8 @@ def cmd_bench(a) -> int:
             res["offline_x_realtime"] = r.get("offline_x_realtime")
         if "startup" in only:
             res["startup"] = bench_startup(a.quick)
+        if "partition" in only:
+            res["partition"] = bench_partition(a.quick)
     res["seconds"] = round(time.time() - t0, 1)
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(res, indent=1))

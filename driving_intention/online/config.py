@@ -43,6 +43,9 @@ class OnlineConfig:
     ood_window_s: float = 10.0       # stamp time over which the out-of-range shares are counted
     ood_warn_share: float = 0.2      # a column outside its training range for this share of answers: warning
     ood_min_answers: int = 50        # ... once the window holds at least this many vehicle answers
+    # several predictors sharing one feed: this one answers the vehicles whose id's CRC-32 is i modulo n
+    # and uses every vehicle as surrounding context; (0, 1) = all
+    partition: tuple = (0, 1)
     # predicted paths (predicted_paths.py): one per intention the topology allows, for answered vehicles
     paths: bool = False
     path_horizon_s: float = 5.0
@@ -101,6 +104,10 @@ class OnlineConfig:
                 # the models are trained on 9 x 0.5 s windows (EVALUATION.md)
                 raise ConfigError("the bundled models are trained on window_steps = 9 of step_s = 0.5")
         need(isinstance(self.paths, bool), f"paths must be true or false, got {self.paths!r}")
+        pt = self.partition
+        need(isinstance(pt, tuple) and len(pt) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in pt)
+             and 1 <= pt[1] <= 1024 and 0 <= pt[0] < pt[1],
+             f"partition must be (i, n) with 0 <= i < n <= 1024, got {pt!r}")
         try:
             from ..predicted_paths import PathSettings
             PathSettings(horizon_s=self.path_horizon_s, step_s=self.path_step_s).validate()

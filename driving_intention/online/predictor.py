@@ -42,6 +42,7 @@ Time comes only from the stamps given to `update` / `observe` / `cycle`.
 from __future__ import annotations
 
 import math
+import zlib
 from collections import Counter
 from dataclasses import dataclass, field, replace
 
@@ -170,8 +171,17 @@ class OnlinePredictor:
         ans.paths = self.paths.predict(ans.lane_index, ans.x, ans.y, ans.heading, speed, ans.prob, ans.ttlc,
                                        ok=ans.status == STATUS_OK, origin=ans.origin_lane)
 
+    def _mine(self, ids) -> np.ndarray | None:
+        """Which of ``ids`` this predictor answers under ``vehicle_partition`` (i, n): those whose id's
+        CRC-32 is i modulo n (the same in every process, unlike Python's hash); None = all."""
+        i, n = self.cfg.partition
+        if n == 1:
+            return None
+        return np.fromiter(((zlib.crc32(v.encode("utf-8", "surrogatepass")) % n == i) if isinstance(v, str) else i == 0
+                            for v in ids), dtype=bool, count=len(ids))
+
     # settings a running predictor can change (the node's live parameters); the others shape its state
-    FIXED = ("step_s", "window_steps", "smooth_s", "grid_s", "history_len", "region")
+    FIXED = ("step_s", "window_steps", "smooth_s", "grid_s", "history_len", "region", "partition")
 
     @staticmethod
     def _prior(cfg: OnlineConfig):
@@ -218,6 +228,12 @@ class OnlinePredictor:
         if took is None:
             return self._reject_message(stamp, batch, reason)
         valid, reasons, acc_slots = took
+        mine = self._mine(batch.ids)
+        if mine is not None:               # a partition: every vehicle is context, only ours are answered
+            acc_slots = acc_slots[mine[valid]]
+            keep = np.flatnonzero(mine)
+            batch = batch.subset(keep)
+            valid, reasons = valid[keep], [reasons[i] for i in keep]
         n = len(batch)
         ans = self._blank(stamp, batch.ids, reasons)
         acc = np.flatnonzero(valid)
@@ -269,6 +285,10 @@ class OnlinePredictor:
         ids, slots = self.history.tracked_slots()
         pend = self._pending
         self._pending = {}
+        mine = self._mine(ids)
+        if mine is not None:               # a partition: every vehicle is context, only ours are answered
+            ids, slots = [v for v, m in zip(ids, mine) if m], slots[mine]
+            pend = {v: r for (v, r), m in zip(pend.items(), self._mine(list(pend))) if m}
         keep = np.fromiter((vid not in pend for vid in ids), dtype=bool, count=len(ids))
         ids_ok = [vid for vid, k in zip(ids, keep) if k]
         part = self._answer(t, slots[keep], positions=True) if keep.any() else None

@@ -48,6 +48,11 @@ class Batch:
     def __len__(self) -> int:
         return len(self.ids)
 
+    def subset(self, idx: np.ndarray) -> "Batch":
+        """The vehicles ``idx`` (indices) of this batch."""
+        return Batch([self.ids[i] for i in idx], self.x[idx], self.y[idx], self.heading[idx], self.speed[idx],
+                     self.length[idx], self.width[idx], None if self.reasons is None else [self.reasons[i] for i in idx])
+
     def check_shapes(self) -> None:
         """A Batch whose arrays disagree in length is a programming error of the caller."""
         n = len(self.ids)

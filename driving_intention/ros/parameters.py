@@ -58,6 +58,8 @@ PARAMETERS = {
     "output_rate_hz": (10.0, "Odometry input: cycles per second of stamp time; each answers every tracked vehicle"),
     "input_latency_s": (0.1, "Odometry input: a cycle's time is the newest stamp seen minus this (messages may "
                              "arrive this late and still be interpolated) [s]"),
+    "vehicle_partition": ("0/1", "\"i/n\": answer only the vehicles whose id's CRC-32 is i modulo n, with every "
+                                 "vehicle as surrounding context, so n predictors share one feed; \"0/1\" = all"),
     "publish_paths": (True, "fill VehicleIntention.paths: a predicted path per intention the lane topology allows"),
     "path_horizon_s": (5.0, "predicted paths reach this far ahead of the window end [s]"),
     "path_step_s": (0.5, "time between the poses of a predicted path [s]"),
@@ -118,7 +120,7 @@ def _typed(name: str, value, default):
 
 # fixed once the node is configured: what it loads, what it connects to, the shape of its windows
 READ_ONLY = frozenset({
-    "model_file", "lane_map_file", "lanelet2_origin", "input_type", "input_topic", "odometry_topic", "output_topic",
+    "model_file", "lane_map_file", "lanelet2_origin", "vehicle_partition", "input_type", "input_topic", "odometry_topic", "output_topic",
     "lane_map_topic", "markers_topic", "diagnostics_topic", "input_qos", "input_qos_depth", "frame_id", "step_s",
     "window_steps", "smooth_s", "grid_s"})
 LIVE = tuple(k for k in PARAMETERS if k not in READ_ONLY)
@@ -167,7 +169,7 @@ def check(p: dict) -> OnlineConfig:
             raise StartupError(f"parameter {k} must be a non-empty string")
     qos(p["input_qos"], int(p["input_qos_depth"]))
     return OnlineConfig(**{k: float(p[k]) for k in _ONLINE_FLOAT}, **{k: int(p[k]) for k in _ONLINE_INT},
-                        paths=bool(p["publish_paths"]),
+                        paths=bool(p["publish_paths"]), partition=partition(p["vehicle_partition"]),
                         log_prior=None if all(float(v) == 0.0 for v in lp) else [float(v) for v in lp])
 
 
@@ -185,6 +187,17 @@ def lanelet2_origin(p: dict) -> tuple[float, float] | None:
     if not -180.0 <= lon <= 180.0:
         raise StartupError(f"parameter lanelet2_origin: the longitude must be in [-180, 180], got {lon!r}")
     return None if (lat, lon) == (0.0, 0.0) else (lat, lon)
+
+
+def partition(text: str) -> tuple:
+    """The vehicle_partition parameter "i/n" as (i, n); StartupError unless 0 <= i < n."""
+    try:
+        i, n = (int(v) for v in str(text).split("/"))
+    except ValueError:
+        raise StartupError(f"parameter vehicle_partition must be \"i/n\" (e.g. \"0/2\"), got {text!r}") from None
+    if not (1 <= n <= 1024 and 0 <= i < n):
+        raise StartupError(f"parameter vehicle_partition {text!r}: need 0 <= i < n <= 1024")
+    return i, n
 
 
 def qos(name: str, depth: int) -> QoSProfile:
