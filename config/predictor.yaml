@@ -61,6 +61,8 @@
     output_rate_hz: 10.0
     # Odometry input: a cycle's time is the newest stamp seen minus this (messages may arrive this late and still be interpolated) [s]
     input_latency_s: 0.1
+    # rclpy executor: single_threaded (SingleThreadedExecutor) or events (rclpy.experimental.EventsExecutor, C++ event queue)
+    executor: "single_threaded"
     # "i/n": answer only the vehicles whose id's CRC-32 is i modulo n, with every vehicle as surrounding context, so n predictors share one feed; "0/1" = all
     vehicle_partition: "0/1"
     # fill VehicleIntention.paths: a predicted path per intention the lane topology allows

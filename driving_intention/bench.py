@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import platform
 import sys
 import time
@@ -239,7 +240,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     return out
 
 
-def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, dict]:
+def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = "single_threaded") -> tuple[dict, dict]:
     from . import ros_env
     domain = ros_env.apply()
     import rclpy
@@ -250,12 +251,12 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, d
 
     duration = 20.0 if quick else 600.0
     count = int(duration * rate_hz)
-    ns = f"/bench{os.getpid()}"
+    ns = f"/bench{os.getpid()}_{executor}"
     params = {"input_topic": f"{ns}/in", "output_topic": f"{ns}/out", "markers_topic": f"{ns}/markers",
               "diagnostics_topic": f"{ns}/diag", "input_qos": "reliable", "input_qos_depth": 100,
-              "lane_map_topic": ""}
+              "lane_map_topic": "", "executor": executor}
     rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
-    print(f"e2e: building {count} messages of {n} vehicles ...", flush=True)
+    print(f"e2e ({executor} executor): building {count} messages of {n} vehicles ...", flush=True)
     from rclpy.serialization import serialize_message
     # serialized up front: the publisher hands the bytes to DDS as a C++ tracker would, so the latency
     # is the node's (and DDS's), not the 1.5 ms rclpy spends serializing 200 vehicles in Python
@@ -268,13 +269,15 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, d
         rss0 = rss_mb(node.proc.pid)
         cli = rclpy.create_node(f"bench_client_{os.getpid()}")
 
-        def on_answer(msg):
-            key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        def on_answer(raw):
+            # the answer's bytes as they arrive (raw subscription): the header stamp sits right after the
+            # 4-byte CDR encapsulation; no Python deserialization of a 370 kB answer with paths in the timing
+            key = struct.unpack_from("<iI", raw, 4)
             t = sent.get(key)
             if t is not None:
                 lat.append((time.perf_counter() - t) * 1e3)
 
-        cli.create_subscription(VehicleIntentionArray, params["output_topic"], on_answer, rel)
+        cli.create_subscription(VehicleIntentionArray, params["output_topic"], on_answer, rel, raw=True)
         pub = cli.create_publisher(TrackedVehicleArray, params["input_topic"], rel)
         deadline = time.time() + 30
         while (pub.get_subscription_count() == 0 or cli.count_publishers(params["output_topic"]) == 0) \
@@ -303,12 +306,14 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0) -> tuple[dict, d
         cli.destroy_node()
     rclpy.try_shutdown()
     e2e = {"n": n, "rate_hz": rate_hz, "duration_s": duration,
-           "measured": "publish of the serialized input -> answer received and deserialized by an rclpy subscriber", "p50_ms": round(percentile(lat, 50), 3),
+           "executor": executor,
+           "measured": "publish of the serialized input -> the answer's bytes received by a raw rclpy subscription",
+           "p50_ms": round(percentile(lat, 50), 3),
            "p99_ms": round(percentile(lat, 99), 3), "max_ms": round(max(lat), 3) if lat else None,
            "sent": len(sent), "answered": len(lat), "lost": len(sent) - len(lat)}
     mem = {"rss_mb_idle": round(rss0, 1), "rss_mb": round(rss_warm or rss_end, 1), "rss_mb_end": round(rss_end, 1),
            "per_vehicle_kb": round(((rss_warm or rss_end) - rss0) * 1024 / n, 1), "vehicles": n}
-    print(f"e2e      n={n} at {rate_hz:g} Hz for {duration:g} s: p50 {e2e['p50_ms']:.2f} ms  p99 {e2e['p99_ms']:.2f} ms  "
+    print(f"e2e      {executor} executor, n={n} at {rate_hz:g} Hz for {duration:g} s: p50 {e2e['p50_ms']:.2f} ms  p99 {e2e['p99_ms']:.2f} ms  "
           f"sent {e2e['sent']} answered {e2e['answered']}", flush=True)
     print(f"memory   node RSS {mem['rss_mb_idle']} MB idle, {mem['rss_mb']} MB with {n} vehicles "
           f"({mem['per_vehicle_kb']} kB per vehicle), {mem['rss_mb_end']} MB at the end", flush=True)
@@ -526,6 +531,8 @@ def cmd_bench(a) -> int:
             res["node_cycle"] = bench_node_cycle(a.quick)
         if "e2e" in only:
             res["e2e"], mem = bench_e2e(a.quick, n=getattr(a, "e2e_vehicles", 200))
+            # the same with rclpy's EventsExecutor in the node (parameter executor: events), right after
+            res["e2e_events_executor"], _ = bench_e2e(a.quick, n=getattr(a, "e2e_vehicles", 200), executor="events")
             res["memory"] = mem
             res["rss_mb"] = mem["rss_mb"]
         if "training" in only:

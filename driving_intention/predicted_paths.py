@@ -279,9 +279,9 @@ class PathPredictor:
         r = tgt[vi, ci]
         t = st.step_s * np.arange(1, K + 1)
         s0, e0, th = self.routes.project(r, x[vi], y[vi])
-        rel = np.arctan2(np.sin(heading[vi] - th), np.cos(heading[vi] - th))
+        rel = np.exp(1j * (heading[vi] - th))                # the heading relative to the lane, as cos + i sin
         v = np.maximum(speed[vi], 0.0)
-        de0 = v * np.sin(rel)                                                            # lateral speed, left +
+        de0 = v * rel.imag                                                               # lateral speed, left +
         if ttlc is None:
             tt = np.full(len(vi), st.default_ttlc_s)
         else:
@@ -303,7 +303,7 @@ class PathPredictor:
         u2 = u * u
         e = e_end[:, None] + (e0 - e_end)[:, None] * (2 * u2 * u - 3 * u2 + 1) + \
             (D * de0)[:, None] * (u2 * u - 2 * u2 + u)
-        s = s0[:, None] + (v * np.cos(rel))[:, None] * t[None, :]
+        s = s0[:, None] + (v * rel.real)[:, None] * t[None, :]
         c, d = self.routes.point(r, s)
         q = c + 1j * d * e                                                                # normal: direction x i
         prev = np.concatenate([(x[vi] + 1j * y[vi])[:, None], q[:, :-1]], axis=1)

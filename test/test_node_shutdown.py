@@ -52,7 +52,8 @@ def _signal_and_time(proc: RosProcess, sigs) -> float:
     return time.monotonic() - t0
 
 
-MODES = {"wall time": {}, "sim time, no /clock": {"use_sim_time": True}, "sim time with /clock": {"use_sim_time": True}}
+MODES = {"wall time": {}, "sim time, no /clock": {"use_sim_time": True}, "sim time with /clock": {"use_sim_time": True},
+         "events executor, sim time, no /clock": {"use_sim_time": True, "executor": "events"}}
 
 
 @pytest.mark.parametrize("mode", list(MODES))
@@ -93,3 +94,29 @@ def test_repeated_signals_during_shutdown_are_harmless(ros, exe, ready):
     assert took < 1.5, f"{took:.2f} s"
     assert "shutting down on SIGINT" in log
     assert "Traceback" not in log and "KeyboardInterrupt" not in log
+
+
+def test_the_events_executor_answers_every_message(ros):
+    """executor: events (rclpy.experimental.EventsExecutor) over DDS: one answer per input message."""
+    import numpy as np
+
+    from driving_intention.ros.convert import make_tracked_array
+    from ros_util import Client
+    t = topics()
+    p = RosProcess("predictor", {**t, "executor": "events", "input_qos": "reliable"})
+    c = Client(t)
+    try:
+        p.start()
+        p.wait_for("predictor ready")
+        c.wait_matched()
+        n = 50
+        for k in range(n):
+            c.publish(make_tracked_array(4e6 + 0.1 * k, "map", ["a", "b"], np.array([10.0, 40.0]) + 1.5 * k,
+                                         np.array([-5.49, -9.14]), np.zeros(2), np.full(2, 15.0), np.full(2, 4.5),
+                                         np.full(2, 1.8)), spin=0.004)
+        ans = c.wait_answers(n)
+        assert len(ans) == n and all(v.status == 0 for v in ans[-1].intentions), p.log()[-2000:]
+    finally:
+        c.close()
+        p.stop()
+    assert p.proc.returncode == 0 and "Traceback" not in p.log()

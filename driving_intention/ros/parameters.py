@@ -14,6 +14,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..online import OnlineConfig
 
+EXECUTORS = ("single_threaded", "events")
 INPUT_TYPES = {"tracked_vehicles": "driving_intention_msgs/msg/TrackedVehicleArray",
                "odometry": "nav_msgs/msg/Odometry"}
 
@@ -58,6 +59,8 @@ PARAMETERS = {
     "output_rate_hz": (10.0, "Odometry input: cycles per second of stamp time; each answers every tracked vehicle"),
     "input_latency_s": (0.1, "Odometry input: a cycle's time is the newest stamp seen minus this (messages may "
                              "arrive this late and still be interpolated) [s]"),
+    "executor": ("single_threaded", "rclpy executor: single_threaded (SingleThreadedExecutor) or events "
+                                    "(rclpy.experimental.EventsExecutor, C++ event queue)"),
     "vehicle_partition": ("0/1", "\"i/n\": answer only the vehicles whose id's CRC-32 is i modulo n, with every "
                                  "vehicle as surrounding context, so n predictors share one feed; \"0/1\" = all"),
     "publish_paths": (True, "fill VehicleIntention.paths: a predicted path per intention the lane topology allows"),
@@ -120,7 +123,7 @@ def _typed(name: str, value, default):
 
 # fixed once the node is configured: what it loads, what it connects to, the shape of its windows
 READ_ONLY = frozenset({
-    "model_file", "lane_map_file", "lanelet2_origin", "vehicle_partition", "input_type", "input_topic", "odometry_topic", "output_topic",
+    "model_file", "lane_map_file", "lanelet2_origin", "vehicle_partition", "executor", "input_type", "input_topic", "odometry_topic", "output_topic",
     "lane_map_topic", "markers_topic", "diagnostics_topic", "input_qos", "input_qos_depth", "frame_id", "step_s",
     "window_steps", "smooth_s", "grid_s"})
 LIVE = tuple(k for k in PARAMETERS if k not in READ_ONLY)
@@ -143,6 +146,8 @@ def check(p: dict) -> OnlineConfig:
     for k in ("input_type", "input_topic", "odometry_topic", "output_topic", "frame_id", "input_qos"):
         if not isinstance(p[k], str) or (p[k] == "" and k != "frame_id"):
             raise StartupError(f"parameter {k} must be a non-empty string, got {p[k]!r}")
+    if p["executor"] not in EXECUTORS:
+        raise StartupError(f"parameter executor must be one of {list(EXECUTORS)}, got {p['executor']!r}")
     if p["input_type"] not in INPUT_TYPES:
         raise StartupError(f"parameter input_type must be one of {sorted(INPUT_TYPES)}, got {p['input_type']!r}")
     lp = p["log_prior"]

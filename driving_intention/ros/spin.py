@@ -82,6 +82,15 @@ def params_file_problem(argv: list) -> str | None:
     return None
 
 
+def make_executor(kind: str):
+    """The executor the node spins in: rclpy's SingleThreadedExecutor, or its experimental EventsExecutor
+    (events queued in C++, callbacks run without the wait-set rebuild of every spin)."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def run(make_node, argv=None, name: str = "predictor") -> int:
     """Start ROS, make the node (``make_node()``), spin it until SIGINT / SIGTERM; the exit code (0, or 2
     when start-up failed, with one line on stderr saying why)."""
@@ -115,7 +124,7 @@ def run(make_node, argv=None, name: str = "predictor") -> int:
             raise StartupError(f"unexpected {type(exc).__name__}: {exc}\n{traceback.format_exc()}") from None
         gc.collect()
         gc.freeze()        # the model, map and ROS objects of start-up: out of every later collection
-        executor = SingleThreadedExecutor()
+        executor = make_executor(getattr(node, "params", {}).get("executor", "single_threaded"))
         executor.add_node(node)
         while not signals.stop and rclpy.ok():
             executor.spin_once(timeout_sec=POLL_S)
