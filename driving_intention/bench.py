@@ -17,6 +17,7 @@ Each benchmark prints its figures and they all go into one JSON (with the machin
 ``memory``      the node's RSS before traffic and with 200 vehicles tracked, and per vehicle.
 ``training``    wall time to train the default model on all shared data.
 ``replay``      offline evaluation and live replay speed as multiples of real time.
+``scale``       the node's cycle against the number of vehicles, 10 ... 2,000, with and without paths.
 ``partition``   throughput of 1 predictor and of 2 (vehicle_partition 0/2, 1/2) on one feed of 2,000
                 vehicles: messages per second until every predictor answered the last.
 ``startup``     wall time from starting the installed ``predictor`` executable to its "predictor ready"
@@ -441,6 +442,46 @@ def bench_startup(quick: bool) -> dict:
     return out
 
 
+def bench_scale(quick: bool) -> list[dict]:
+    """The node's cycle (decode, update with paths, answer bytes) against the number of vehicles per
+    message, 10 ... 2,000 (the max_vehicles default): does the cost grow linearly?"""
+    from .lanes import LaneMap
+    from .models import load_model
+    from .online import OnlineConfig, OnlinePredictor, limit_blas_threads
+    from .paths import config_file, default_model_path
+    from rclpy.serialization import serialize_message
+
+    from .ros.cdr import decode_tracked_array
+    from .ros.cdr_answer import encode_answer
+
+    blas = limit_blas_threads(1)
+    lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
+    model = load_model(default_model_path())
+    out = []
+    for n in (10, 50, 200, 500, 1000, 2000):
+        warm, meas = 50, (30 if quick else 120)
+        msgs = [serialize_message(m) for m in _messages(n, warm + meas, seed=11)]
+        for paths in (True, False):
+            op = OnlinePredictor(model, lm, OnlineConfig(paths=paths, max_vehicles=max(2000, n)))
+            times = []
+            for k, raw in enumerate(msgs):
+                t0 = time.perf_counter()
+                dec = decode_tracked_array(raw)
+                ans = op.update(dec.stamp, dec.batch)
+                encode_answer(ans, dec.sec, dec.nanosec, "map", "bench")
+                if k >= warm:
+                    times.append((time.perf_counter() - t0) * 1e3)
+            row = {"n": n, "paths": paths, "p50_ms": round(percentile(times, 50), 3),
+                   "p99_ms": round(percentile(times, 99), 3), "us_per_vehicle_p50": round(percentile(times, 50) * 1e3 / n, 1),
+                   "cycles": len(times)}
+            out.append(row)
+            print(f"scale    n={n:<5} paths {'on ' if paths else 'off'} p50 {row['p50_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms "
+                  f"({row['us_per_vehicle_p50']:.1f} us per vehicle)", flush=True)
+    if blas is not None:
+        blas.restore_original_limits()
+    return out
+
+
 def bench_partition(quick: bool, n: int = 2000) -> dict:
     """Throughput of 1 predictor and of 2 with vehicle_partition 0/2 and 1/2 on one feed of n vehicles:
     messages published back to back (reliable, none lost), until every predictor answered the last."""
@@ -512,7 +553,7 @@ def bench_partition(quick: bool, n: int = 2000) -> dict:
     return out
 
 
-BENCHES = ("scoring", "node_cycle", "e2e", "training", "replay", "startup", "partition")
+BENCHES = ("scoring", "node_cycle", "e2e", "training", "replay", "startup", "partition", "scale")
 
 
 def cmd_bench(a) -> int:
@@ -546,6 +587,8 @@ def cmd_bench(a) -> int:
             res["startup"] = bench_startup(a.quick)
         if "partition" in only:
             res["partition"] = bench_partition(a.quick)
+        if "scale" in only:
+            res["scale"] = bench_scale(a.quick)
     res["seconds"] = round(time.time() - t0, 1)
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(res, indent=1))

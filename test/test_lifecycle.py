@@ -60,7 +60,7 @@ def wait_until(pred, timeout=10.0, c: Client | None = None):
 
 def test_lifecycle_transitions_over_dds(ros):
     t = topics()
-    proc, target = managed({**t, "input_qos": "reliable"})
+    proc, target = managed({**t, "input_qos": "reliable", "input_qos_depth": 100})
     c = Client(t)
     try:
         proc.start()

@@ -38,7 +38,8 @@ def test_ros2_param_set_over_dds(ros):
     t = topics()
     name = "pred_" + uuid.uuid4().hex[:8]
     target = "/" + name
-    proc = RosProcess("predictor", {**t, "input_qos": "reliable"}, extra_args=["-r", f"__node:={name}"])
+    proc = RosProcess("predictor", {**t, "input_qos": "reliable", "input_qos_depth": 100},
+                      extra_args=["-r", f"__node:={name}"])
     c = Client(t)
     try:
         proc.start()

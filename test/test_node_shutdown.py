@@ -103,7 +103,9 @@ def test_the_events_executor_answers_every_message(ros):
     from driving_intention.ros.convert import make_tracked_array
     from ros_util import Client
     t = topics()
-    p = RosProcess("predictor", {**t, "executor": "events", "input_qos": "reliable"})
+    # a history deep enough for the whole burst: on a loaded machine a depth-10 history drops older
+    # messages whatever the executor
+    p = RosProcess("predictor", {**t, "executor": "events", "input_qos": "reliable", "input_qos_depth": 100})
     c = Client(t)
     try:
         p.start()
@@ -113,8 +115,8 @@ def test_the_events_executor_answers_every_message(ros):
         for k in range(n):
             c.publish(make_tracked_array(4e6 + 0.1 * k, "map", ["a", "b"], np.array([10.0, 40.0]) + 1.5 * k,
                                          np.array([-5.49, -9.14]), np.zeros(2), np.full(2, 15.0), np.full(2, 4.5),
-                                         np.full(2, 1.8)), spin=0.004)
-        ans = c.wait_answers(n)
+                                         np.full(2, 1.8)), spin=0.01)
+        ans = c.wait_answers(n, timeout=40)
         assert len(ans) == n and all(v.status == 0 for v in ans[-1].intentions), p.log()[-2000:]
     finally:
         c.close()
