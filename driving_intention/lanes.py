@@ -660,18 +660,16 @@ class LaneMap:
             raise LaneMapError(f"{source}: {exc}") from None
 
     @classmethod
-    def load(cls, path: str | Path, origin: tuple[float, float] | None = None) -> "LaneMap":
-        """Load a lane map file: YAML or JSON in the documented format, or a Lanelet2 map (``.osm``,
-        lanelet2_map.read_lanelet2) projected with the UTM projector of ``origin`` = (latitude, longitude),
-        which such a map needs (YAML / JSON ignore it)."""
+    def load(cls, path: str | Path) -> "LaneMap":
+        """Load a lane map file, YAML or JSON in the documented format (a Lanelet2 ``.osm`` map and any
+        other kind: lane_maps.load_lane_map)."""
         import yaml
 
         path = Path(path)
         if not path.is_file():
             raise LaneMapError(f"lane map file not found: {path}")
         if path.suffix.lower() == ".osm":
-            from .lanelet2_map import read_lanelet2
-            return read_lanelet2(path, origin)
+            raise LaneMapError(f"{path}: a Lanelet2 map; read it with lane_maps.load_lane_map(path, origin)")
         try:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as exc:

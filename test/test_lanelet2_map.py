@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+from driving_intention.lane_maps import load_lane_map
 from driving_intention.lanes import REL_LEFT, REL_OTHER, REL_RIGHT, REL_SAME, Lane, LaneMap, LaneMapError
 
 lanelet2 = pytest.importorskip("lanelet2")
@@ -142,7 +143,7 @@ def built(tmp_path_factory):
 # ---------------------------------------------------------------------- what is read
 def test_lanelet2_map_lanes_and_topology(built):
     b, osm, _, _ = built
-    m = LaneMap.load(osm, origin=ORIGIN)
+    m = load_lane_map(osm, origin=ORIGIN)
     ids = b.ids
     name_of = {v: k for k, v in ids.items()}
     assert {name_of[l.lane_id] for l in m.lanes} == set(TOPOLOGY)          # the walkway is not a lane
@@ -172,7 +173,7 @@ def test_lanelet2_map_lanes_and_topology(built):
 
 def test_locate_on_the_lanelet2_map_equals_the_yaml_map(built, rng):
     _, osm, yml, _ = built
-    m = LaneMap.load(osm, origin=ORIGIN)
+    m = load_lane_map(osm, origin=ORIGIN)
     x = rng.uniform(-5, 390, 20000)
     y = rng.uniform(-16, 85, 20000)
     a, c = m.locate(x, y), yml.locate(x, y)
@@ -249,7 +250,7 @@ def test_predictions_on_the_lanelet2_map_equal_the_yaml_map(built):
     """The live cycle over the same traffic gives the same answers on both maps (to 1e-6)."""
     from driving_intention.online import STATUS_OFF_MAP, STATUS_OK
     _, osm, yml, _ = built
-    m = LaneMap.load(osm, origin=ORIGIN)
+    m = load_lane_map(osm, origin=ORIGIN)
     got, ref = run_predictor(m), run_predictor(yml)
     n_ok = 0
     worst = 0.0
@@ -280,7 +281,7 @@ def test_converter_writes_the_lanelet2_map_as_yaml(built, capsys):
     assert main(["lanemap", "--lanelet2", str(osm), "--origin", f"{ORIGIN[0]},{ORIGIN[1]}", "--out", str(out)]) == 0
     assert "wrote" in capsys.readouterr().out
     conv = LaneMap.load(out)
-    assert conv.digest() == LaneMap.load(osm, origin=ORIGIN).digest()
+    assert conv.digest() == load_lane_map(osm, origin=ORIGIN).digest()
     ids = b.ids
     raw = {lane["id"]: lane for lane in __import__("yaml").safe_load(out.read_text())["lanes"]}
     assert set(raw) == {ids[n] for n in TOPOLOGY}
@@ -301,17 +302,17 @@ def test_converter_writes_the_lanelet2_map_as_yaml(built, capsys):
 def test_lanelet2_origin_is_needed_and_checked(built):
     _, osm, _, _ = built
     with pytest.raises(LaneMapError, match=r"needs the origin.*latitude 49\.0000\d, longitude 8\.4"):
-        LaneMap.load(osm)
+        load_lane_map(osm)
     for bad, msg in [((91.0, 0.0), "latitude must be in"), ((0.0, -181.0), "longitude must be in"),
                      ((float("nan"), 1.0), "2 finite numbers"), ((1.0,), "2 finite numbers"),
                      ("49,8", "2 finite numbers")]:
         with pytest.raises(LaneMapError, match=msg):
-            LaneMap.load(osm, origin=bad)
+            load_lane_map(osm, origin=bad)
     with pytest.raises(LaneMapError, match="km from the origin .*is that the map's origin"):
-        LaneMap.load(osm, origin=(-33.9, 151.2))
+        load_lane_map(osm, origin=(-33.9, 151.2))
     # a nearby origin is another (valid) frame: the same map, shifted
-    m = LaneMap.load(osm, origin=(49.0, 8.401))
-    assert np.median(m.lanes[0].left[:, 0] - LaneMap.load(osm, origin=ORIGIN).lanes[0].left[:, 0]) == \
+    m = load_lane_map(osm, origin=(49.0, 8.401))
+    assert np.median(m.lanes[0].left[:, 0] - load_lane_map(osm, origin=ORIGIN).lanes[0].left[:, 0]) == \
         pytest.approx(-73.1, abs=0.5)
 
 
@@ -324,7 +325,7 @@ def test_the_core_does_not_import_lanelet2_and_says_when_it_is_missing(built, mo
     for mod in [m for m in sys.modules if m == "lanelet2" or m.startswith("lanelet2.")]:
         monkeypatch.setitem(sys.modules, mod, None)
     with pytest.raises(LaneMapError, match=r"needs the Python package lanelet2 \(lanelet2==1\.2\.3"):
-        LaneMap.load(osm, origin=ORIGIN)
+        load_lane_map(osm, origin=ORIGIN)
 
 
 @pytest.mark.parametrize("content, msg", [
@@ -338,7 +339,7 @@ def test_files_that_are_not_lanelet2_maps_are_refused(tmp_path, content, msg):
     p = tmp_path / "bad.osm"
     p.write_bytes(content)
     with pytest.raises(LaneMapError, match=msg) as e:
-        LaneMap.load(p, origin=ORIGIN)
+        load_lane_map(p, origin=ORIGIN)
     assert "bad.osm" in str(e.value)
 
 
@@ -348,14 +349,14 @@ def test_a_lanelet2_map_without_vehicle_lanelets_is_refused(tmp_path):
     b.lanelet("bike", b.line(straight(-2.0)), b.line(straight(-4.0)), subtype="bicycle_lane")
     b.lanelet("closed", b.line(straight(-6.0)), b.line(straight(-9.0)), **{"participant:vehicle": "no"})
     with pytest.raises(LaneMapError, match="none of its 3 lanelets is a vehicle lane"):
-        LaneMap.load(b.write(tmp_path / "walk.osm"), origin=ORIGIN)
+        load_lane_map(b.write(tmp_path / "walk.osm"), origin=ORIGIN)
 
 
 def test_two_way_lanelets_are_left_out(tmp_path):
     b = Builder()
     b.lanelet("one", b.line(straight(0.0)), b.line(straight(-W)))
     b.lanelet("two", b.line(straight(-2 * W)), b.line(straight(-3 * W)), one_way="no")
-    m = LaneMap.load(b.write(tmp_path / "two.osm"), origin=ORIGIN)
+    m = load_lane_map(b.write(tmp_path / "two.osm"), origin=ORIGIN)
     assert [l.lane_id for l in m.lanes] == [b.ids["one"]]
     assert [str(d) for d in m.dropped] == [f"lane {b.ids['two']!r}: left out: a two-way lanelet (one_way=no); a lane "
                                            "of this map has one driving direction"]
@@ -374,7 +375,7 @@ def test_lanelet2_parser_errors_are_kept_with_the_lanelet(tmp_path):
     way = str(low.id)
     start = text.index(f'<way id="{way}"')
     p.write_text(text[:start] + text[text.index("</way>", start) + len("</way>"):])
-    m = LaneMap.load(p, origin=ORIGIN)
+    m = load_lane_map(p, origin=ORIGIN)
     assert sorted(l.lane_id for l in m.lanes) == sorted([b.ids["a"], b.ids["c"]])
     (drop,) = [d for d in m.dropped if d.lane_id]
     assert drop.lane_id == b.ids["b"] and "right bound needs at least 2 points, got 0" in drop.text
@@ -446,7 +447,7 @@ def lanelet2_map(tmp_path, lanes, neighbours=None, ids=None):
                 lines[key] = b.line(np.array(pts), "dashed" if inner else "solid")
             return lines[key]
         b.lanelet(k, get(lb, k != "a"), get(rb, k != "c"))
-    return LaneMap.load(b.write(tmp_path / "m.osm"), origin=ORIGIN), b.ids
+    return load_lane_map(b.write(tmp_path / "m.osm"), origin=ORIGIN), b.ids
 
 
 SOURCES = {"yaml": yaml_map, "commonroad": commonroad_map, "lanelet2": lanelet2_map}

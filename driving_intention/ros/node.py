@@ -42,6 +42,7 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
+from ..lane_maps import load_lane_map
 from ..lanes import LaneMap, LaneMapError
 from ..models import ModelError, load_model
 from ..models.input_ranges import data_names
@@ -167,7 +168,7 @@ class PredictorShell:
         from .parameters import lanelet2_origin
         lane_path = resolve(p["lane_map_file"])
         try:
-            lane_map = LaneMap.load(lane_path, origin=lanelet2_origin(p))
+            lane_map = load_lane_map(lane_path, origin=lanelet2_origin(p))
         except LaneMapError as exc:
             raise StartupError(f"cannot load the lane map: {exc}") from None
         for note in lane_map.notes():     # map defects repaired or left out: one line per lane
