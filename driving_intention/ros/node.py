@@ -246,14 +246,15 @@ class PredictorShell:
                 self.sub = None
                 raise
         self.type_timer = self.create_timer(2.0, self._check_publisher_types)
-        self.get_logger().info(
-            f"predictor ready: model {self.model_id} ({self.model.kind}, {self.model.feature_set}), lane map "
-            f"{self.lane_map.name!r} ({len(self.lane_map.lanes)} lanes, frame {self.lane_map.frame_id!r}); "
-            f"input {p['input_type']} on {self.sub.topic_name} ({p['input_qos']}), output on {self.pub.topic_name}")
         mon = self.predictor.monitor
         self.get_logger().info(f"model inputs: {mon.ranges.describe()}" if mon.active else
                                "model inputs: the model file records no training ranges; out-of-range input "
                                "cannot be reported (retrain it to record them)")
+        # the last start-up line: whoever waits for it finds every earlier one in the log
+        self.get_logger().info(
+            f"predictor ready: model {self.model_id} ({self.model.kind}, {self.model.feature_set}), lane map "
+            f"{self.lane_map.name!r} ({len(self.lane_map.lanes)} lanes, frame {self.lane_map.frame_id!r}); "
+            f"input {p['input_type']} on {self.sub.topic_name} ({p['input_qos']}), output on {self.pub.topic_name}")
 
     def _deactivate(self) -> None:
         """No more input taken (subscriptions and timer gone); the predictor and its windows are kept."""
