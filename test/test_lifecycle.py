@@ -80,6 +80,7 @@ def test_lifecycle_transitions_over_dds(ros):
         assert transition(c.node, target, Transition.TRANSITION_ACTIVATE)
         assert state(c.node, target) == ACTIVE
         c.wait_matched()
+        c.spin(0.3)                # the output publisher matches our subscription too
         stamps = np.round(np.arange(0, 5.01, 0.1), 1)
         send(c, stamps)
         ans = c.wait_answers(len(stamps))
@@ -96,6 +97,7 @@ def test_lifecycle_transitions_over_dds(ros):
 
         assert transition(c.node, target, Transition.TRANSITION_ACTIVATE)
         c.wait_matched()
+        c.spin(0.3)                # the output publisher matches our subscription too
         send(c, [5.6])
         ans = c.wait_answers(len(stamps) + 1)
         assert by_id(ans[-1])["A"].status == 0                      # the window was kept: predicted at once
@@ -108,6 +110,7 @@ def test_lifecycle_transitions_over_dds(ros):
         assert transition(c.node, target, Transition.TRANSITION_CONFIGURE)
         assert transition(c.node, target, Transition.TRANSITION_ACTIVATE)
         c.wait_matched()
+        c.spin(0.3)                # the output publisher matches our subscription too
         send(c, [5.7])
         ans = c.wait_answers(len(stamps) + 2)
         a = by_id(ans[-1])["A"]
