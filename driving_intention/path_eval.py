@@ -67,6 +67,7 @@ def evaluate(scenes, samples: SampleSet, prob: np.ndarray, ttlc: np.ndarray,
             first = sc.lane_map.locate(np.interp(t_first, tr.t, tr.x), np.interp(t_first, tr.t, tr.y)).lane
             ok = st.covered & (lane >= 0) & np.all(np.isfinite(prob[r]), axis=1)
             paths = pp.predict(lane, st.x, st.y, st.heading, st.speed, prob[r], ttlc[r], ok=ok, origin=first)
+            has = paths.mask()
             for j, h in enumerate(FDE_AT_S):
                 tt = t0 + h
                 have = ok & (tt <= tr.t[-1] + 1e-6)
@@ -75,9 +76,6 @@ def evaluate(scenes, samples: SampleSet, prob: np.ndarray, ttlc: np.ndarray,
                 truth = np.interp(tt, tr.t, tr.x) + 1j * np.interp(tt, tr.t, tr.y)
                 xy = paths.poses[:, :, steps[j], 0] + 1j * paths.poses[:, :, steps[j], 1]     # (n, 3)
                 d = np.abs(xy - truth[:, None])                                               # (n, 3)
-                has = np.zeros((len(r), 3), bool)
-                for i in range(len(r)):
-                    has[i, paths.which(i)] = True
                 d = np.where(has, d, np.nan)
                 p = np.where(has, np.nan_to_num(prob[r], nan=0.0), 0.0)
                 psum = p.sum(axis=1)

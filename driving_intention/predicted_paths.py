@@ -77,6 +77,13 @@ class PathSet:
     def which(self, i: int) -> list:
         return self.order[i, :self.count[i]].tolist()
 
+    def mask(self) -> np.ndarray:
+        """(N, 3) bool: vehicle i has a path for intention c."""
+        m = np.zeros(self.order.shape, bool)
+        rank = np.arange(self.order.shape[1])[None, :] < self.count[:, None]
+        np.put_along_axis(m, self.order, rank, axis=1)
+        return m
+
     @property
     def k(self) -> int:
         return self.poses.shape[2]
@@ -293,9 +300,7 @@ class PathPredictor:
         own = np.full(N, 0.0)
         kr = ci == KEEP
         own[vi[kr]] = np.clip(e0[kr], -st.max_offset_m, st.max_offset_m)
-        e_end = np.where(ci == KEEP, 0.0, own[vi]) if st.keep_offset else np.zeros(len(vi))
-        if st.keep_offset:
-            e_end = np.where(ci == KEEP, e0, e_end)
+        e_end = np.where(ci == KEEP, e0, own[vi]) if st.keep_offset else np.zeros(len(vi))
         # a vehicle that changed lanes during the window settles on its new lane's centre line (its offset
         # now is what is left of the change, not where it drives)
         e_end = np.where(moved[vi], 0.0, e_end)

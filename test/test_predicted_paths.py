@@ -55,6 +55,7 @@ def test_which_paths_the_topology_allows(ngsim):
     assert ps.which(0) == [KEEP, RIGHT]                  # lane 1: nothing to its left
     assert ps.which(1) == [KEEP, RIGHT, LEFT]
     assert ps.which(2) == [] and int(ps.count[2]) == 0   # not answered OK: no path
+    assert ps.mask().tolist() == [[False, True, True], [True, True, True], [False, False, False]]
 
 
 def test_a_change_being_finished_ends_in_the_current_lane(ngsim):

@@ -32,11 +32,10 @@ class StopSignals:
     def __init__(self):
         self.first: int | None = None
         self.count = 0
-        self._previous = {}
 
     def install(self) -> "StopSignals":
         for s in (signal.SIGINT, signal.SIGTERM):
-            self._previous[s] = signal.signal(s, self._on)
+            signal.signal(s, self._on)
         return self
 
     def _on(self, signum, frame) -> None:
