@@ -30,6 +30,8 @@ from .lanes import REL_LEFT, REL_RIGHT, LaneMap
 LEFT, RIGHT, KEEP = 0, 1, 2
 ROUTE_AHEAD_M = 400.0         # routes follow successors this far (beyond: straight on)
 EXTEND_M = 2000.0             # straight extension beyond a route's end (and before its start)
+DIR_DS = 0.5                  # a path's direction: the centre line's chord over +- this arc length [m]
+DIR_STEP_RAD = math.radians(0.5)   # the direction table's finest turn between entries
 BATCH_PROJECT_MAX = 200_000   # (pairs x route segments) up to which all pairs are projected in one batch
 
 
@@ -62,17 +64,34 @@ class PathSettings:
         return int(math.floor(self.horizon_s / self.step_s + 1e-9))
 
 
-@dataclass
 class PathSet:
     """Paths of N vehicles: ``poses`` (N, 3, K, 7) as x, y, z, qx, qy, qz, qw per intention (LEFT, RIGHT,
     KEEP); vehicle i has paths for the intentions ``order[i, :count[i]]`` (most probable first);
-    ``prob`` (N, 3)."""
-    poses: np.ndarray
-    order: np.ndarray
-    count: np.ndarray
-    prob: np.ndarray
-    step_s: float
-    blocks: np.ndarray | None = None   # (N, 3, 3 + 7 K): 3 spare slots, then ``poses`` (poses is a view of it)
+    ``prob`` (N, 3).
+
+    The path predictor hands over ``ranked`` instead: (N, 3, 3 + 7 K) with row r of vehicle i the path
+    of intention ``order[i, r]``, 3 spare float64 slots (room for a serializer's 24-byte header) before
+    each path's poses -- vehicle i's paths lie one after the other in memory, as the message has them
+    (ros/cdr_answer.py writes them without a copy). ``poses`` is then derived when first asked for."""
+
+    def __init__(self, poses: np.ndarray | None, order: np.ndarray, count: np.ndarray, prob: np.ndarray,
+                 step_s: float, ranked: np.ndarray | None = None):
+        if poses is None and ranked is None:
+            raise ValueError("PathSet needs poses or ranked blocks")
+        self._poses = poses
+        self.order = order
+        self.count = count
+        self.prob = prob
+        self.step_s = step_s
+        self.ranked = ranked
+
+    @property
+    def poses(self) -> np.ndarray:
+        if self._poses is None:
+            N, _, L = self.ranked.shape
+            rp = self.ranked[:, :, 3:].reshape(N, 3, (L - 3) // 7, 7)
+            self._poses = np.take_along_axis(rp, np.argsort(self.order, axis=1)[:, :, None, None], axis=1)
+        return self._poses
 
     def which(self, i: int) -> list:
         return self.order[i, :self.count[i]].tolist()
@@ -86,6 +105,8 @@ class PathSet:
 
     @property
     def k(self) -> int:
+        if self.ranked is not None:
+            return (self.ranked.shape[2] - 3) // 7
         return self.poses.shape[2]
 
     @property
@@ -147,6 +168,7 @@ class Routes:
         self.y = np.concatenate(ys)
         self.z = self.x + 1j * self.y
         self.s = np.concatenate(ss)
+        self._dir_s, self._dir_z = _direction_table(self.s, self.z)
         self._count = np.array([len(v) for v in xs], dtype=np.int64)
         self._first = np.r_[0, np.cumsum(self._count)[:-1]].astype(np.int64)
         self._segments = []                   # per route: segment starts, vectors, squared lengths, arc lengths
@@ -179,7 +201,10 @@ class Routes:
     def project(self, lane: np.ndarray, x: np.ndarray, y: np.ndarray):
         """Global arc length, signed lateral offset (left positive) and route direction of points on
         routes ``lane`` (aligned arrays; lane >= 0)."""
-        q_all = x + 1j * y
+        return self.project_z(lane, x + 1j * y)
+
+    def project_z(self, lane: np.ndarray, q_all: np.ndarray):
+        """`project` of points given as complex numbers x + iy."""
         if len(lane) * self._pad.shape[1] <= BATCH_PROJECT_MAX:
             return self._project_batch(lane, q_all)
         s = np.full(len(lane), np.nan)
@@ -215,16 +240,36 @@ class Routes:
         return s, e, np.angle(dj)
 
     def point(self, lane: np.ndarray, s: np.ndarray):
-        """Position and unit direction, as complex numbers x + iy, at global arc length s (clipped to
-        each lane's route)."""
+        """Position and unit direction (to 1e-5, `_direction_table`), as complex numbers x + iy, at global
+        arc length s (clipped to each lane's route)."""
         lo, hi = self.start[lane], self.end[lane] - 1e-6
         if s.ndim > lo.ndim:
             lo, hi = lo[:, None], hi[:, None]
         s = np.clip(s, lo, hi)
-        ds = 0.5
-        c = np.interp(s, self.s, self.z)
-        d = np.interp(s + ds, self.s, self.z) - np.interp(s - ds, self.s, self.z)
-        return c, d / np.maximum(np.abs(d), 1e-9)
+        return np.interp(s, self.s, self.z), np.interp(s, self._dir_s, self._dir_z)
+
+
+def _direction_table(s: np.ndarray, z: np.ndarray):
+    """Arc lengths and unit directions from which one np.interp gives a route's direction at any arc
+    length: the chord c(s + DIR_DS) - c(s - DIR_DS), normalised. The chord is piecewise linear in s with
+    knots at the table's arc lengths +- DIR_DS; between knots whose chords turn by more than
+    DIR_STEP_RAD / 2 the chord is sampled more finely, so the interpolated unit vectors are unit to 1e-5
+    and point within DIR_STEP_RAD / 2 of the chord (test/test_predicted_paths.py): no normalisation
+    per path point."""
+    knots = np.unique(np.r_[s - DIR_DS, s + DIR_DS])
+    chord = np.interp(knots + DIR_DS, s, z) - np.interp(knots - DIR_DS, s, z)
+    # beyond the table's ends the chord vanishes: there the direction is the nearest one that does not
+    live = np.flatnonzero(np.abs(chord) > 1e-9)
+    if live.size:
+        chord = chord[live[np.clip(np.searchsorted(live, np.arange(len(chord))), 0, live.size - 1)]]
+    turn = np.abs(np.angle(chord[1:] * np.conj(chord[:-1])))
+    # a chord blended linearly between two directions turns fastest half-way: twice the steps
+    reps = np.clip(np.ceil(2.0 * turn / DIR_STEP_RAD), 1, 512).astype(np.int64)
+    seg = np.repeat(np.arange(len(turn)), reps)
+    frac = (np.arange(len(seg)) - np.repeat(np.cumsum(reps) - reps, reps)) / reps[seg]
+    at = np.r_[knots[seg] + frac * np.diff(knots)[seg], knots[-1]]
+    ch = np.r_[chord[seg] + frac * np.diff(chord)[seg], chord[-1]]
+    return at, ch / np.maximum(np.abs(ch), 1e-12)
 
 
 def _resample(p: np.ndarray, m: int) -> np.ndarray:
@@ -264,67 +309,78 @@ class PathPredictor:
         heading, speed = np.asarray(heading, float), np.asarray(speed, float)
         p = np.asarray(prob, float)
         ok = np.ones(N, bool) if ok is None else np.asarray(ok, bool)
-        ok = ok & (lane >= 0) & np.isfinite(x) & np.isfinite(y) & np.isfinite(speed) & np.isfinite(heading)
-        # per path 3 spare float64 slots (room for a serializer's 24-byte header, ros/cdr_answer.py), then
-        # the poses: one array a writer can hand over as it is
-        blocks = np.zeros((N, 3, 3 + 7 * K))
-        poses = blocks[:, :, 3:].reshape(N, 3, K, 7)
-        poses[..., 6] = 1.0
-        order = np.zeros((N, 3), dtype=np.int64)
-        count = np.zeros(N, dtype=np.int64)
-        if not ok.any() or K == 0:
-            return PathSet(poses, order, count, p, st.step_s, blocks)
-        tgt = np.where(ok[:, None], self.routes.target[np.maximum(lane, 0)], -1)        # (N, 3)
+        ok = ok & (lane >= 0) & np.isfinite(x + y + speed + heading)
+        target = self.routes.target
+        tgt = np.where(ok[:, None], target[np.maximum(lane, 0)], -1)                    # (N, 3)
         moved = np.zeros(N, bool)
-        if origin is not None:
+        if origin is not None and ok.any():
             o = np.asarray(origin, np.int64)
-            moved = ok & (o >= 0) & (o != lane) & (self.routes.target[np.maximum(o, 0), :2] == lane[:, None]).any(1)
-            for c in (LEFT, RIGHT):
-                fin = moved & (self.routes.target[np.maximum(o, 0), c] == lane)    # crossed from o towards c
-                tgt[fin, c] = lane[fin]
-        vi, ci = np.nonzero(tgt >= 0)                                                    # every (vehicle, path)
-        r = tgt[vi, ci]
-        t = st.step_s * np.arange(1, K + 1)
-        s0, e0, th = self.routes.project(r, x[vi], y[vi])
-        rel = np.exp(1j * (heading[vi] - th))                # the heading relative to the lane, as cos + i sin
-        v = np.maximum(speed[vi], 0.0)
-        de0 = v * rel.imag                                                               # lateral speed, left +
+            # crossed from its origin lane o towards c: the path of c ends in the lane it is in now
+            crossed = (ok & (o >= 0) & (o != lane))[:, None] & (target[np.maximum(o, 0), :2] == lane[:, None])
+            moved = crossed.any(axis=1)
+            tgt[:, :2] = np.where(crossed, lane[:, None], tgt[:, :2])
+        has = tgt >= 0
+        count = has.sum(axis=1)
+        # the paths of each vehicle, most probable first: row r of vehicle i is intention order[i, r]
+        key = np.where(has, np.where(np.isnan(p), 0.0, p), -1.0)
+        order = np.argsort(-key, axis=1, kind="stable")
+        # zeros: the 3 spare slots and the poses' z, qx, qy stay 0
+        ranked = np.zeros((N, 3, 3 + 7 * K))
+        if not ok.any() or K == 0:
+            ranked[:, :, 3 + 6::7] = 1.0
+            return PathSet(None, order, count, p, st.step_s, ranked)
+        # every (vehicle, rank) row is computed (a row without a path follows the vehicle's own lane, or
+        # lane 0, and is blanked at the end): (N, 3, K) arrays, no gathering and scattering of rows
+        tr = tgt[np.arange(N)[:, None], order]
+        hr = tr >= 0
+        keep = order == KEEP                                                              # (N, 3)
+        r = np.where(hr, tr, np.maximum(lane, 0)[:, None]).reshape(-1)
+        z0 = np.repeat(np.where(ok, x + 1j * y, 0.0), 3)
+        s0, e0, th = self.routes.project_z(r, z0)
+        s0, e0, th = s0.reshape(N, 3), e0.reshape(N, 3), th.reshape(N, 3)
+        rel = np.exp(1j * (np.where(ok, heading, 0.0)[:, None] - th))  # the heading relative to the lane
+        v = np.where(ok, np.maximum(speed, 0.0), 0.0)[:, None]
         if ttlc is None:
-            tt = np.full(len(vi), st.default_ttlc_s)
+            tt = np.full(N, st.default_ttlc_s)
         else:
-            tc = np.asarray(ttlc, float)[vi]
+            tc = np.asarray(ttlc, float)
             tt = np.where(np.isfinite(tc), np.maximum(tc, 0.0), st.default_ttlc_s)
-        D = np.where(ci == KEEP, st.keep_settle_s, np.maximum(tt + st.lc_half_s, st.step_s))
+        D = np.where(keep, st.keep_settle_s, np.maximum(tt + st.lc_half_s, st.step_s)[:, None])
         # where the lateral motion ends: a change keeps the vehicle's offset from its lane's centre line
         # (vehicles do not drive on a map's centre lines; a change moves them by the lane spacing)
-        own = np.full(N, 0.0)
-        kr = ci == KEEP
-        own[vi[kr]] = np.clip(e0[kr], -st.max_offset_m, st.max_offset_m)
-        e_end = np.where(ci == KEEP, e0, own[vi]) if st.keep_offset else np.zeros(len(vi))
+        if st.keep_offset:
+            own = np.clip(e0[keep], -st.max_offset_m, st.max_offset_m)                   # one keep row each
+            e_end = np.where(keep, e0, own[:, None])
+        else:
+            e_end = np.zeros((N, 3))
         # a vehicle that changed lanes during the window settles on its new lane's centre line (its offset
         # now is what is left of the change, not where it drives)
-        e_end = np.where(moved[vi], 0.0, e_end)
-        u = np.minimum(t[None, :] / D[:, None], 1.0)                                      # (m, K)
-        u2 = u * u
-        e = e_end[:, None] + (e0 - e_end)[:, None] * (2 * u2 * u - 3 * u2 + 1) + \
-            (D * de0)[:, None] * (u2 * u - 2 * u2 + u)
-        s = s0[:, None] + (v * rel.real)[:, None] * t[None, :]
-        c, d = self.routes.point(r, s)
-        q = c + 1j * d * e                                                                # normal: direction x i
-        prev = np.concatenate([(x[vi] + 1j * y[vi])[:, None], q[:, :-1]], axis=1)
-        step = q - prev
+        e_end[moved] = 0.0
+        # e(t) = e_end + (e0 - e_end) h00(u) + D e0' h10(u) as a cubic in u (Horner): e0 + u (g1 + u (g2 + u g3))
+        de = e0 - e_end
+        g1 = D * v * rel.imag                                                            # D x the lateral speed
+        g2 = -3.0 * de - 2.0 * g1
+        g3 = 2.0 * de + g1
+        t = st.step_s * np.arange(1, K + 1)
+        u = np.minimum(t / D[..., None], 1.0)                                            # (N, 3, K)
+        e = e0[..., None] + u * (g1[..., None] + u * (g2[..., None] + u * g3[..., None]))
+        sl = s0[..., None] + (v * rel.real)[..., None] * t
+        c, d = self.routes.point(r, sl.reshape(3 * N, K))
+        q = c + d * (1j * e.reshape(3 * N, K))                                           # normal: direction x i
+        step = np.empty_like(q)
+        step[:, 0] = q[:, 0] - z0
+        np.subtract(q[:, 1:], q[:, :-1], out=step[:, 1:])
         n = np.abs(step)
-        w = np.where(n > 1e-3, step / np.maximum(n, 1e-12), d)                            # unit direction
-        out = np.empty((len(vi), K, 7))
+        w = np.where(n > 1e-3, step * (1.0 / np.maximum(n, 1e-12)), d)                    # unit direction
+        blank = ~hr.reshape(-1)
+        if blank.any():
+            q[blank] = 0.0
+            w[blank] = 1.0
+        out = ranked[:, :, 3:].reshape(3 * N, K, 7)
         out[:, :, 0] = q.real
         out[:, :, 1] = q.imag
-        out[:, :, 2:5] = 0.0
         # the yaw's quaternion from its cosine and sine: (0, 0, sin(yaw / 2), cos(yaw / 2))
-        out[:, :, 5] = np.copysign(np.sqrt(np.maximum(0.5 * (1.0 - w.real), 0.0)), w.imag)
-        out[:, :, 6] = np.sqrt(np.maximum(0.5 * (1.0 + w.real), 0.0))
-        poses[vi, ci] = out
-        # the paths of each vehicle, most probable first
-        key = np.where(tgt >= 0, np.nan_to_num(p, nan=0.0), -1.0)
-        order = np.argsort(-key, axis=1, kind="stable")
-        count = (tgt >= 0).sum(axis=1)
-        return PathSet(poses, order, count, p, st.step_s, blocks)
+        wr = w.real
+        out[:, :, 5] = np.copysign(np.sqrt(np.maximum(0.5 - 0.5 * wr, 0.0)), w.imag)
+        out[:, :, 6] = np.sqrt(np.maximum(0.5 + 0.5 * wr, 0.0))
+        return PathSet(None, order, count, p, st.step_s, ranked)

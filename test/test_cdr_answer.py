@@ -70,6 +70,14 @@ def test_written_bytes_equal_rclpy_serializer(vs, sec, ns, frame, model_id, wind
     assert bytes(ref) == got
     with np.errstate(over="ignore", invalid="ignore"):
         assert encode_answer(ans, sec, ns, frame, model_id) == got      # the node's fast path: the same bytes
+        if with_paths:                 # the path predictor's layout (paths in rank order, header room)
+            P = ans.paths
+            n = len(P.order)
+            ranked = np.zeros((n, 3, 3 + 7 * k))
+            ranked[:, :, 3:] = P.poses[np.arange(n)[:, None], P.order].reshape(n, 3, 7 * k)
+            ans.paths = PathSet(None, P.order, P.count, P.prob, P.step_s, ranked)
+            np.testing.assert_array_equal(ans.paths.poses, P.poses)
+            assert encode_answer(ans, sec, ns, frame, model_id) == got
     back = deserialize_message(got, VehicleIntentionArray)
     assert back.model_id == model_id.split("\x00")[0] and back.header.frame_id == frame.split("\x00")[0]
 

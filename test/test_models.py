@@ -178,8 +178,12 @@ def test_variance_floor_survives_degenerate_training_data():
     assert np.all(np.isfinite(res.loglik))
 
 
+@pytest.mark.parametrize("path", ["block", "batched"])
 @pytest.mark.parametrize("kind", ["continuous", "discrete"])
-def test_suffix_likelihoods_by_backward_equal_forward_on_the_suffix(kind, rng):
+def test_suffix_likelihoods_by_backward_equal_forward_on_the_suffix(kind, path, rng, monkeypatch):
+    # both recursions: block-diagonal products (few states, the node's) and batched ones (many states)
+    import driving_intention.models.scorer as scorer_mod
+    monkeypatch.setattr(scorer_mod, "BLOCK_MAX_Q", 99 if path == "block" else 0)
     sc = Scorer(small_model(kind))
     X = synthetic_samples(seed=9).X[:40].copy()
     X[::5, :2] = np.nan                                   # some windows miss their first steps

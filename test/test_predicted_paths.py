@@ -104,3 +104,19 @@ def test_time_to_change_weighs_the_bands_by_their_likelihood():
     paper = SimpleNamespace(component_class=np.array([0, 1, 2]),
                             meta={"training": {"components": [{"horizons_s": None}] * 3}})
     assert component_horizons(paper) is None                # one HMM per intention: no estimate
+
+
+def test_direction_table_gives_the_normalised_chord_everywhere():
+    # a route with a sharp 30 degree corner, an arc and a reversal: the tabulated unit directions,
+    # interpolated, are the normalised chord c(s + DS) - c(s - DS) to within the table's half step
+    from driving_intention.predicted_paths import DIR_DS, DIR_STEP_RAD, _direction_table
+    arc = np.exp(1j * np.linspace(0, np.pi / 2, 40)) * 30 + 60
+    z = np.r_[0, 20, 20 + 20 * np.exp(1j * np.pi / 6), arc + 40, arc[-1] + 40 - 50j]
+    s = np.r_[0.0, np.cumsum(np.abs(np.diff(z)))]
+    at, d = _direction_table(s, z)
+    q = np.random.default_rng(0).uniform(0, s[-1], 20_000)                 # point() clips to the route
+    chord = np.interp(q + DIR_DS, s, z) - np.interp(q - DIR_DS, s, z)
+    exact = chord / np.abs(chord)
+    got = np.interp(q, at, d)
+    assert np.abs(np.abs(got) - 1).max() < 1e-5
+    assert np.abs(np.angle(got / exact)).max() <= DIR_STEP_RAD / 2 + 1e-9

@@ -28,6 +28,7 @@ from . import decision as dec
 from .model import Z_CLIP, IntentionModel
 
 LOG_2PI = np.log(2 * np.pi)
+BLOCK_MAX_Q = 4        # suffix likelihoods: block-diagonal products up to this many states, batched beyond
 
 
 @dataclass
@@ -183,6 +184,78 @@ class Scorer:
             ok = np.isfinite(logb.reshape(N, T, C * Q).sum(axis=2))
         if present is not None:
             ok &= np.asarray(present, bool)
+        if Q <= BLOCK_MAX_Q:
+            res = self._suffix_block(logb, ok, ks)
+        else:
+            res = self._suffix_batched(logb, ok, ks)
+        bad = ~np.all(np.isfinite(res), axis=(1, 2))
+        lb = None
+        for j, k in enumerate(ks):
+            none = ~ok[:, T - k:].any(axis=1)
+            res[none, :, j] = np.nan
+            redo = bad & ~none
+            if redo.any():
+                if lb is None:
+                    lb = np.where(ok[:, :, None, None], logb, 0.0)
+                rows = np.flatnonzero(redo)
+                res[rows, :, j] = self._forward_log(lb[rows, T - k:], self._start_after(T - k))
+        return res
+
+    def _blocks(self):
+        """The C transition matrices as one block-diagonal (CQ, CQ) matrix acting on rows of
+        (component, state) values, and the (CQ, C) matrix that sums each component's states."""
+        if "_block_mats" not in self.__dict__:
+            C, Q = self.C, self.Q
+            bd = np.zeros((C * Q, C * Q))
+            sm = np.zeros((C * Q, C))
+            for c in range(C):
+                bd[c * Q:(c + 1) * Q, c * Q:(c + 1) * Q] = self.trans[c].T     # u[r] = sum_q A[r, q] v[q]
+                sm[c * Q:(c + 1) * Q, c] = 1.0
+            self._block_mats = (bd, sm)
+        return self._block_mats
+
+    def _suffix_block(self, logb: np.ndarray, ok: np.ndarray, ks: list[int]) -> np.ndarray:
+        """The backward recursion with the windows in rows and (component, state) in columns: per step
+        one (N, CQ) x (CQ, CQ) product with the block-diagonal transitions (few states: few numpy calls
+        on long rows beat C small products per step)."""
+        N, T, C, Q = logb.shape
+        m = logb[..., 0].copy()                                                 # (N, T, C): per-step scale
+        for q in range(1, Q):
+            np.maximum(m, logb[..., q], out=m)
+        every = bool(ok.all())
+        if not every:
+            m[~ok] = 0.0
+        b = np.empty((N, T, C, Q))
+        for q in range(Q):
+            np.subtract(logb[..., q], m, out=b[..., q])
+        with np.errstate(invalid="ignore"):
+            np.exp(b, out=b)
+        b = b.reshape(N, T, C * Q)
+        if not every:
+            b[~ok] = 1.0                                                        # a missing step: log b = 0
+        bd, sm = self._blocks()
+        starts = {T - k: j for j, k in enumerate(ks)}
+        first = min(starts)
+        out = np.empty((N, C, len(ks)))
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            u = None
+            logC = np.zeros((N, C))
+            for t in range(T - 1, first - 1, -1):
+                v = b[:, t] if u is None else b[:, t] * u
+                if t in starts:
+                    pi = self._start_after(t).reshape(C * Q)
+                    out[:, :, starts[t]] = np.log((v * pi) @ sm) + m[:, t] + logC
+                if t > first:
+                    u = v @ bd
+                    sc = u @ sm
+                    u /= np.repeat(sc, Q, axis=1)
+                    logC += np.log(sc)
+                    logC += m[:, t]
+        return out
+
+    def _suffix_batched(self, logb: np.ndarray, ok: np.ndarray, ks: list[int]) -> np.ndarray:
+        """The same recursion as C batched (N, Q) x (Q, Q) products per step (many states)."""
+        N, T, C, Q = logb.shape
         lb = np.where(ok[:, :, None, None], logb, 0.0)
         lbt = np.ascontiguousarray(lb.transpose(1, 2, 0, 3))                    # (T, C, N, Q)
         m = lbt[..., 0].copy()
@@ -206,16 +279,7 @@ class Scorer:
                     sc = u @ ones
                     u = u / sc
                     logC = logC + np.log(sc[..., 0]) + m[t]
-        res = np.moveaxis(out, 0, 2).transpose(1, 0, 2).copy()                  # (N, C, nk)
-        bad = ~np.all(np.isfinite(res), axis=(1, 2))
-        for j, k in enumerate(ks):
-            none = ~ok[:, T - k:].any(axis=1)
-            res[none, :, j] = np.nan
-            redo = bad & ~none
-            if redo.any():
-                rows = np.flatnonzero(redo)
-                res[rows, :, j] = self._forward_log(lb[rows, T - k:], self._start_after(T - k))
-        return res
+        return np.moveaxis(out, 0, 2).transpose(1, 0, 2).copy()                 # (N, C, nk)
 
     def decide_logb(self, logb: np.ndarray, present: np.ndarray | None = None, has_left=None, has_right=None,
                     rows: np.ndarray | None = None, extra: dict | None = None):

@@ -60,6 +60,28 @@ class _Writer:
         self.n += 4
 
 
+_CHUNKS: dict = {}                        # string -> its CDR bytes (length, bytes, NUL), padded to 4 or not
+_CHUNKS_MAX = 100_000
+
+
+def _chunk(s: str, pad: bool) -> bytes:
+    """A string's CDR bytes for a start at a 4-aligned offset, with the padding to the next 4-aligned
+    offset when ``pad`` (ids, reasons and lane ids repeat from message to message: cached)."""
+    key = (s, pad)
+    b = _CHUNKS.get(key)
+    if b is None:
+        raw = s.encode("utf-8")
+        if b"\x00" in raw:                   # a C string: rclpy ends it at the first NUL too
+            raw = raw[:raw.index(b"\x00")]
+        b = _U32.pack(len(raw) + 1) + raw + b"\x00"
+        if pad:
+            b += _PAD[(-len(b)) & 3]
+        if len(_CHUNKS) >= _CHUNKS_MAX:
+            _CHUNKS.clear()
+        _CHUNKS[key] = b
+    return b
+
+
 def _stamp(t: float) -> tuple[int, int]:
     """(sec, nanosec) of a time in seconds, as convert.sec_to_stamp rounds it."""
     sec = math.floor(t)
@@ -72,37 +94,48 @@ def _stamp(t: float) -> tuple[int, int]:
 class _Tails:
     """Every vehicle's last fields -- time_to_lane_change_s, the path count and its PredictedPaths --
     written for all vehicles at once with numpy (the path predictor leaves 24 bytes free before each
-    path's poses for this); the per-vehicle loop only slices them. A path block's
+    path's poses for this, and lays a vehicle's paths out in the message's order); the per-vehicle loop
+    only slices them. A path block's
     padding depends on where it starts modulo 8: from an 8-aligned start (A) the 20 bytes of intention,
     pad, probability, time_step and pose count are followed by 4 bytes of padding, from a start at 4
     modulo 8 (B) by none; the poses (56 bytes each) keep every later path 8-aligned (A)."""
 
     def __init__(self, paths, pprob, ttlc):
-        N, k = paths.poses.shape[0], paths.k
-        blocks = paths.blocks
-        if blocks is None:                     # a PathSet made elsewhere: lay its poses out the same way
+        N, k = len(paths.order), paths.k
+        count = np.asarray(paths.count, np.int64)
+        self.la = 24 + 56 * k
+        if paths.ranked is not None:           # the path predictor's layout: vehicle i's paths in a row
+            u8 = paths.ranked.view(np.uint8)   # (N, 3, 24 + 56 k): the A block of every (vehicle, rank)
+            self._heads(u8, paths.order, pprob[np.arange(N)[:, None], paths.order], paths, k)
+            self.a = memoryview(u8.reshape(-1))
+            self.a_at = range(0, 3 * self.la * N, 3 * self.la)
+        else:                                  # a PathSet made elsewhere: lay its poses out the same way
             blocks = np.zeros((N, 3, 3 + 7 * k))
             blocks[:, :, 3:] = paths.poses.reshape(N, 3, 7 * k)
-        u8 = blocks.view(np.uint8)             # (N, 3, 24 + 56 k): the A block of every (vehicle, intention)
-        head = u8[:, :, :24]
-        head[...] = 0
-        head[:, :, 0] = np.arange(3, dtype=np.uint8)[None, :]
-        head[:, :, 4:8] = np.ascontiguousarray(pprob, dtype="<f4").view(np.uint8).reshape(N, 3, 4)
-        head[:, :, 8:16] = np.frombuffer(paths.step_bytes, np.uint8)
-        head[:, :, 16:20] = np.frombuffer(_U32.pack(k), np.uint8)
-        count = np.asarray(paths.count, np.int64)
-        vi = np.repeat(np.arange(N), count)
-        first = np.r_[0, np.cumsum(count)[:-1]]
-        ci = paths.order[vi, np.arange(len(vi)) - first[vi]]
-        self.la = 24 + 56 * k
-        # every path's A block, vehicle by vehicle, most probable first (memoryview: slices do not copy)
-        self.a = memoryview(np.ascontiguousarray(u8[vi, ci]).reshape(-1))
-        self.a_at = (first * self.la).tolist()
+            u8 = blocks.view(np.uint8)
+            self._heads(u8, np.broadcast_to(np.arange(3), (N, 3)), pprob, paths, k)
+            vi = np.repeat(np.arange(N), count)
+            first = np.r_[0, np.cumsum(count)[:-1]]
+            ci = paths.order[vi, np.arange(len(vi)) - first[vi]]
+            # every path's A block, vehicle by vehicle, most probable first (memoryview: slices do not copy)
+            self.a = memoryview(np.ascontiguousarray(u8[vi, ci]).reshape(-1))
+            self.a_at = (first * self.la).tolist()
         self.count = count.tolist()
         heads = np.zeros((N, 8), np.uint8)
         heads[:, :4] = np.ascontiguousarray(ttlc, dtype="<f4").view(np.uint8).reshape(N, 4)
         heads[:, 4:8] = count.astype("<u4").view(np.uint8).reshape(N, 4)
         self.heads = memoryview(heads.reshape(-1))
+
+    @staticmethod
+    def _heads(u8, intention, prob, paths, k) -> None:
+        """The 24 bytes before each path's poses: intention, padding, probability, time_step, pose count."""
+        N = u8.shape[0]
+        head = u8[:, :, :24]
+        head[...] = 0
+        head[:, :, 0] = intention
+        head[:, :, 4:8] = np.ascontiguousarray(prob, dtype="<f4").view(np.uint8).reshape(N, 3, 4)
+        head[:, :, 8:16] = np.frombuffer(paths.step_bytes, np.uint8)
+        head[:, :, 16:20] = np.frombuffer(_U32.pack(k), np.uint8)
 
     def append(self, parts: list, i: int, n: int) -> int:
         """Append vehicle i's tail for a start at offset n (4-aligned); returns its length."""
@@ -117,6 +150,62 @@ class _Tails:
         parts.append(self.a[a0:a0 + 20])       # the first path starts at 4 modulo 8: no padding before
         parts.append(self.a[a0 + 24:a0 + c * la])   # its poses (a B block), the others as they are
         return 8 + c * la - 4
+
+
+def _entries(parts: list, n: int, ans, keep: list, prob, ll, end: bytes, ttlc, paths, pprob) -> None:
+    """The VehicleIntention entries ``keep`` of an answer, appended to ``parts`` from offset n (4-aligned):
+    the fixed-size middle of every entry (probabilities, log-likelihoods, window end, step counts) in two
+    numpy layouts (entry at 0 or 4 modulo 8), strings as cached chunks, the tails from `_Tails`."""
+    N = len(ans.ids)
+    mid = np.zeros((N, 52), np.uint8)          # from an 8-aligned start: prob, 4 pad, ll, end, steps, 1 pad
+    mid[:, 0:12] = np.ascontiguousarray(prob, "<f4").view(np.uint8).reshape(N, 12)
+    mid[:, 16:40] = ll.view(np.uint8).reshape(N, 24)
+    mid[:, 40:48] = np.frombuffer(end, np.uint8)
+    mid[:, 48] = 9
+    mid[:, 49] = ans.steps_observed
+    mid[:, 50] = ans.steps_interpolated
+    ma = memoryview(mid.reshape(-1))
+    mb = memoryview(np.ascontiguousarray(np.delete(mid, np.s_[12:16], axis=1)).reshape(-1))  # 4 mod 8
+    if paths is not None and paths.k:
+        tails = _Tails(paths, pprob, ttlc)
+    else:
+        heads = np.zeros((N, 8), np.uint8)
+        heads[:, :4] = np.ascontiguousarray(ttlc, dtype="<f4").view(np.uint8).reshape(N, 4)
+        if paths is not None:                  # paths without poses: each path is 20 bytes, written below
+            heads[:, 4:8] = np.asarray(paths.count, "<u4").view(np.uint8).reshape(N, 4)
+        tails = None
+    status, intention = ans.status.tolist(), ans.intention.tolist()
+    reason, lane_id, ids = ans.reason, ans.lane_id, ans.ids
+    chunk, append = _chunk, parts.append
+    for i in keep:
+        c = chunk(ids[i], False)
+        append(c)
+        n += len(c)
+        # status (uint8), the reason string (4-aligned), intention (uint8), padding to 4
+        pad = (-(n + 1)) & 3
+        r = chunk(str(reason[i]), False)
+        b = bytes((status[i],)) + _PAD[pad] + r + bytes((intention[i],))
+        b += _PAD[(-(n + len(b))) & 3]
+        append(b)
+        n += len(b)
+        if n & 7:
+            append(mb[48 * i:48 * i + 48])
+            n += 48
+        else:
+            append(ma[52 * i:52 * i + 52])
+            n += 52
+        c = chunk(str(lane_id[i]), True)
+        append(c)
+        n += len(c)
+        if tails is not None:
+            n += tails.append(parts, i, n)
+            continue
+        append(bytes(heads[i]))
+        n += 8
+        if paths is not None:
+            for c in paths.which(i):           # no poses: intention, padding, probability, time_step, 0
+                append(bytes((c,)) + b"\x00\x00\x00" + pprob[i, c].tobytes() + paths.step_bytes + _U32.pack(0))
+                n += 20
 
 
 def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pads: list | None = None) -> bytes:
@@ -152,7 +241,9 @@ def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pad
             pprob = paths.prob.astype(np.float32)
     parts = w.parts
     pack_steps, pack_u32 = _STEPS.pack, _U32.pack
-    fast = _Tails(paths, pprob, ttlc) if paths is not None and paths.k and pads is None else None
+    if pads is None:                           # the node's path: the same bytes, fewer Python steps per vehicle
+        _entries(parts, w.n, ans, keep, prob, ll, end, ttlc, paths, pprob if paths is not None else None)
+        return b"".join(parts)
     for i in keep:
         w.string(ans.ids[i])
         parts.append(bytes((status[i],)))
@@ -170,9 +261,6 @@ def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pad
         w.n += 24 + 8 + 3
         w.string(str(ans.lane_id[i]))
         w.align(4)
-        if fast is not None:                   # ttlc, the path count and the paths, prebuilt (_Tails)
-            w.n += fast.append(parts, i, w.n)
-            continue
         parts.append(ttlc[i].tobytes())
         w.n += 4
         if paths is None:
