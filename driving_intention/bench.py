@@ -20,6 +20,7 @@ Each benchmark prints its figures and they all go into one JSON (with the machin
 ``scale``       the node's cycle against the number of vehicles, 10 ... 2,000, with and without paths.
 ``partition``   throughput of 1 predictor and of 2 (vehicle_partition 0/2, 1/2) on one feed of 2,000
                 vehicles: messages per second until every predictor answered the last.
+``--profile``   where the cycle's time goes (cycle_profile.py): stage timers and cProfile's top functions.
 ``startup``     wall time from starting the installed ``predictor`` executable to its "predictor ready"
                 line (target: under 3 s), and from SIGTERM to its exit; the same for
                 ``predictor_lifecycle`` driven through configure and activate over DDS.
@@ -558,7 +559,7 @@ BENCHES = ("scoring", "node_cycle", "e2e", "training", "replay", "startup", "par
 
 def cmd_bench(a) -> int:
     import tempfile
-    only = a.only or list(BENCHES)
+    only = a.only or ([] if getattr(a, "profile", False) else list(BENCHES))
     bad = [b for b in only if b not in BENCHES]
     if bad:
         print(f"bench: unknown benchmark(s) {bad}; known: {', '.join(BENCHES)}", file=sys.stderr)
@@ -566,6 +567,9 @@ def cmd_bench(a) -> int:
     res: dict = {"machine": machine(), "quick": bool(a.quick), "started": time.strftime("%Y-%m-%d %H:%M:%S")}
     t0 = time.time()
     with tempfile.TemporaryDirectory() as tmp:
+        if getattr(a, "profile", False):
+            from .cycle_profile import profile_cycle
+            res["profile"] = profile_cycle(getattr(a, "vehicles", 200), cycles=100 if a.quick else 300)
         if "scoring" in only:
             res["scoring"] = bench_scoring(a.quick)
         if "node_cycle" in only:

@@ -16,7 +16,7 @@
     driving-intention feeds    --data DIR [--feed NAME ...] [--folds 5] [--out-dir .cache/feeds] [--json OUT.json]
     driving-intention simulate --out DIR [--minutes M] [--seed S] [--lanes N --speed-kmh V --bend-m B --no-ramps --demand D]
     driving-intention corpus   --out DIR [--roads 12] [--minutes 4] [--seed 100] [--jobs 2]
-    driving-intention bench    --json OUT.json [--quick]
+    driving-intention bench    --json OUT.json [--quick] [--only NAME] [--profile [--vehicles N]]
     driving-intention demo     [--out out/demo] [--minutes 3] [--seed 1]
 
 Every command prints what it does and exits non-zero with a one-line message on bad input.
@@ -391,6 +391,10 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--quick", action="store_true", help="reduced run (under 2 minutes)")
     be.add_argument("--only", action="append", help="run only these benchmarks")
     be.add_argument("--e2e-vehicles", type=int, default=200, help="vehicles per message of the end-to-end run")
+    be.add_argument("--profile", action="store_true",
+                    help="where the node's cycle spends its time: stage timers and cProfile's top functions "
+                         "(alone unless --only names benchmarks too)")
+    be.add_argument("--vehicles", type=int, default=200, help="vehicles per message of --profile")
     be.set_defaults(func=_delegate("driving_intention.bench", "cmd_bench"))
 
     so = sub.add_parser("soak", help="long run of simulated traffic through the live predictor (RSS, vehicles, p99)")

@@ -27,3 +27,17 @@ def test_bench_quick_node_cycle_and_e2e(tmp_path):
     assert e["n"] == 20 and e["sent"] == e["answered"] == 200 and e["lost"] == 0
     assert 0 < e["p50_ms"] <= e["p99_ms"]
     assert d["machine"]["cpus"] >= 1 and d["memory"]["rss_mb"] > d["memory"]["rss_mb_idle"] > 0
+
+
+def test_cycle_profile_times_every_stage_of_the_real_cycle():
+    # every timed stage is a function the cycle really calls (a renamed one would show 0 calls), and
+    # the stages' times nest: a child never takes longer than its parent
+    from driving_intention.cycle_profile import STAGES, profile_cycle
+    out = profile_cycle(n=20, cycles=10, warm=60, top=5)
+    rows = {r["stage"]: r for r in out["stages"]}
+    assert list(rows) == [s[0] for s in STAGES]
+    for label, _, _, parent in STAGES:
+        assert rows[label]["calls_per_cycle"] >= 1, label
+        if parent is not None:
+            assert rows[label]["p50_ms"] <= rows[parent]["p50_ms"] + 1e-3, label
+    assert 0 < out["cycle_p50_ms"] <= out["cycle_p99_ms"] and len(out["cprofile_top"]) == 5

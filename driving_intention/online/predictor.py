@@ -130,6 +130,7 @@ def _fill(ans: Answer, idx: np.ndarray, part: Answer) -> None:
 class OnlinePredictor:
     def __init__(self, model: IntentionModel, lane_map: LaneMap, config: OnlineConfig | None = None):
         self.lane_map = lane_map
+        self._lane_names = self._names(lane_map)
         self.cfg = (config or OnlineConfig()).validate(model)
         self.model = model
         self._prior_weight = self._prior(self.cfg)
@@ -154,6 +155,11 @@ class OnlinePredictor:
         self._pending: dict = {}          # observe(): vehicles whose latest message was refused -> reason
         self._recency: float | None = None   # update(): surrounding vehicles must be in the newest message
         self.over_limit_reason = f"beyond max_vehicles = {self.cfg.max_vehicles} vehicles in one message"
+
+    @staticmethod
+    def _names(lane_map: LaneMap) -> np.ndarray:
+        """Lane ids by lane index, then "" (index -1: no lane)."""
+        return np.array([ln.lane_id for ln in lane_map.lanes] + [""], dtype=object)
 
     @staticmethod
     def _path_predictor(lane_map: LaneMap, cfg: OnlineConfig):
@@ -323,6 +329,7 @@ class OnlinePredictor:
     def set_lane_map(self, lane_map: LaneMap) -> None:
         """Use another lane map from now on; every window restarts (lane ids change meaning)."""
         self.lane_map = lane_map
+        self._lane_names = self._names(lane_map)
         self.paths = self._path_predictor(lane_map, self.cfg)
         self.history.reset()
         self.counters["lane_map_changes"] += 1
@@ -582,23 +589,16 @@ class OnlinePredictor:
         prob[~good] = np.nan
         ll[~good] = np.nan
         ttlc[~good] = np.nan
-        reason = []
-        lane_ids = []
-        names = [ln.lane_id for ln in lm.lanes]
-        for j in range(N):
-            s = status[j]
-            if s == STATUS_OFF_MAP:
-                reason.append("not on any lane of the lane map")
-            elif s == STATUS_INSUFFICIENT_HISTORY:
-                if not newest_ok[j]:
-                    reason.append(f"no state at the window end (last observation more than max_extrapolation_s = "
-                                  f"{cfg.max_extrapolation_s:g} s before it)")
-                else:
-                    reason.append(f"{n_cov[j]} of {W} window steps covered (min_covered_steps = "
-                                  f"{cfg.min_covered_steps})")
+        reason = [""] * N
+        for j in np.flatnonzero(status != STATUS_OK).tolist():
+            if status[j] == STATUS_OFF_MAP:
+                reason[j] = "not on any lane of the lane map"
+            elif not newest_ok[j]:
+                reason[j] = (f"no state at the window end (last observation more than max_extrapolation_s = "
+                             f"{cfg.max_extrapolation_s:g} s before it)")
             else:
-                reason.append("")
-            lane_ids.append(names[lane[j]] if lane[j] >= 0 else "")
+                reason[j] = f"{n_cov[j]} of {W} window steps covered (min_covered_steps = {cfg.min_covered_steps})"
+        lane_ids = self._lane_names[lane].tolist()                 # lane -1: the last entry, ""
         self.counters["predictions"] += int(good.sum())
         self.counters["not_ready"] += int((status == STATUS_INSUFFICIENT_HISTORY).sum())
         self.counters["off_map"] += int((status == STATUS_OFF_MAP).sum())

@@ -1,0 +1,163 @@
+"""Where the node's cycle spends its time: ``driving-intention bench --profile [--vehicles N]``.
+
+The cycle of `bench node_cycle` as the node runs it (serialized TrackedVehicleArray -> arrays, window
+update with paths, answer bytes) on synthetic traffic (traffic.py), first with timers around its
+stages -- inclusive wall time of each stage per cycle, median and p99 over the measured cycles,
+printed as a tree with each stage's share of the whole cycle -- then once more under cProfile for the
+top functions by own time (cProfile slows Python calls, not numpy's work: its figures rank, the
+timers measure). The timers cost about 1 us per stage call (a few per cycle).
+"""
+from __future__ import annotations
+
+import cProfile
+import importlib
+import io
+import pstats
+import time
+from collections import defaultdict
+
+import numpy as np
+
+from .measure import percentile
+
+# (label, module, attribute path, parent label): the stages timed, in cycle order
+STAGES = [
+    ("decode", "driving_intention.cycle_profile", "_decode", None),
+    ("update", "driving_intention.online.predictor", "OnlinePredictor.update", None),
+    ("take in (checks, history)", "driving_intention.online.predictor", "OnlinePredictor._take_in", "update"),
+    ("input checks", "driving_intention.online.predictor", "vehicle_reasons", "take in (checks, history)"),
+    ("history append", "driving_intention.online.predictor", "OnlinePredictor._append", "take in (checks, history)"),
+    ("answer", "driving_intention.online.predictor", "OnlinePredictor._answer", "update"),
+    ("new grid rows", "driving_intention.online.predictor", "OnlinePredictor._ensure_rows", "answer"),
+    ("states at grid times", "driving_intention.online.history", "VehicleHistory.states", "new grid rows"),
+    ("features (lanes, surrounding)", "driving_intention.online.predictor", "compute_rows", "new grid rows"),
+    ("log emissions", "driving_intention.models.scorer", "Scorer.log_emissions", "new grid rows"),
+    ("window gather", "driving_intention.online.history", "VehicleHistory.gather", "answer"),
+    ("scoring + decision", "driving_intention.models.scorer", "Scorer.decide_logb", "answer"),
+    ("suffix likelihoods", "driving_intention.models.scorer", "Scorer.suffix_loglik", "scoring + decision"),
+    ("decision (logistic, MLP)", "driving_intention.models.scorer", "dec.decide", "scoring + decision"),
+    ("time to lane change", "driving_intention.models.scorer", "dec.time_to_change", "scoring + decision"),
+    ("input monitor", "driving_intention.online.input_monitor", "InputMonitor.add", "answer"),
+    ("paths", "driving_intention.online.predictor", "OnlinePredictor._add_paths", "update"),
+    ("projection on routes", "driving_intention.predicted_paths", "Routes.project_z", "paths"),
+    ("points along routes", "driving_intention.predicted_paths", "Routes.point", "paths"),
+    ("evict", "driving_intention.online.predictor", "OnlinePredictor._evict", "update"),
+    ("answer bytes", "driving_intention.cycle_profile", "_encode", None),
+]
+
+
+def _decode(raw):
+    from .ros.cdr import decode_tracked_array
+    return decode_tracked_array(raw)
+
+
+def _encode(ans, dec):
+    from .ros.cdr_answer import encode_answer
+    return encode_answer(ans, dec.sec, dec.nanosec, "map", "bench")
+
+
+class _Timers:
+    """Wraps the stages' functions (restored by `close`); ``acc[label]`` = seconds in this cycle."""
+
+    def __init__(self):
+        self.acc = defaultdict(float)
+        self.calls = defaultdict(int)
+        self._undo = []
+        for label, mod, attr, _ in STAGES:
+            owner = importlib.import_module(mod)
+            *path, name = attr.split(".")
+            for p in path:
+                owner = getattr(owner, p)
+            self._wrap(owner, name, label)
+
+    def _wrap(self, owner, name, label):
+        f = owner.__dict__[name] if isinstance(owner, type) else getattr(owner, name)
+        acc, calls, clock = self.acc, self.calls, time.perf_counter
+
+        def timed(*a, **k):
+            t0 = clock()
+            try:
+                return f(*a, **k)
+            finally:
+                acc[label] += clock() - t0
+                calls[label] += 1
+        setattr(owner, name, timed)
+        self._undo.append((owner, name, f))
+
+    def close(self):
+        for owner, name, f in reversed(self._undo):
+            setattr(owner, name, f)
+
+
+def profile_cycle(n: int = 200, cycles: int = 300, warm: int = 60, paths: bool = True, top: int = 20) -> dict:
+    from rclpy.serialization import serialize_message
+
+    from .bench import _messages
+    from .lanes import LaneMap
+    from .models import load_model
+    from .online import OnlineConfig, OnlinePredictor, limit_blas_threads
+    from .paths import config_file, default_model_path
+
+    from . import cycle_profile as me
+    blas = limit_blas_threads(1)                     # as the node does
+    lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
+    model = load_model(default_model_path())
+    msgs = [serialize_message(m) for m in _messages(n, warm + 2 * cycles)]
+
+    def run(op, batch):
+        for raw in batch:
+            dec = me._decode(raw)
+            ans = op.update(dec.stamp, dec.batch)
+            me._encode(ans, dec)
+
+    op = OnlinePredictor(model, lm, OnlineConfig(paths=paths, max_vehicles=max(2000, n)))
+    run(op, msgs[:warm])
+    timers = _Timers()
+    per = defaultdict(list)
+    total = []
+    try:
+        for raw in msgs[warm:warm + cycles]:
+            timers.acc.clear()
+            t0 = time.perf_counter()
+            run(op, [raw])
+            total.append(time.perf_counter() - t0)
+            for label, _, _, _ in STAGES:
+                per[label].append(timers.acc.get(label, 0.0))
+    finally:
+        timers.close()
+    whole = percentile(np.array(total) * 1e3, 50)
+    rows = []
+    depth = {}
+    for label, _, _, parent in STAGES:
+        depth[label] = 0 if parent is None else depth[parent] + 1
+        t = np.array(per[label]) * 1e3
+        rows.append({"stage": label, "depth": depth[label], "p50_ms": round(percentile(t, 50), 3),
+                     "p99_ms": round(percentile(t, 99), 3), "share": round(float(np.median(t)) / whole, 3),
+                     "calls_per_cycle": round(timers.calls[label] / cycles, 2)})
+    # the same cycles once more under cProfile: the top functions by own time
+    pr = cProfile.Profile()
+    pr.enable()
+    run(op, msgs[warm + cycles:])
+    pr.disable()
+    st = pstats.Stats(pr)
+    stats = sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:top]
+    prof = [{"function": f"{fn.split('/')[-1]}:{line}({name})", "calls_per_cycle": round(nc / cycles, 1),
+             "own_ms_per_cycle": round(tt / cycles * 1e3, 3), "cum_ms_per_cycle": round(ct / cycles * 1e3, 3)}
+            for (fn, line, name), (cc, nc, tt, ct, _) in stats]
+    if blas is not None:
+        blas.restore_original_limits()
+    out = {"vehicles": n, "paths": paths, "cycles": cycles, "cycle_p50_ms": round(whole, 3),
+           "cycle_p99_ms": round(percentile(np.array(total) * 1e3, 99), 3), "stages": rows, "cprofile_top": prof}
+    print(f"profile  n={n} paths {'on' if paths else 'off'}: cycle p50 {out['cycle_p50_ms']:.2f} ms, "
+          f"p99 {out['cycle_p99_ms']:.2f} ms ({cycles} cycles, timers on)")
+    print(f"  {'stage':<40} {'p50 ms':>8} {'p99 ms':>8} {'share':>6} {'calls':>6}")
+    for r in rows:
+        print(f"  {'  ' * r['depth'] + r['stage']:<40} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f} {r['share']:6.1%} "
+              f"{r['calls_per_cycle']:6.2f}")
+    buf = io.StringIO()
+    buf.write(f"  cProfile, top {top} by own time (ms per cycle; cProfile's overhead included):\n")
+    for p in prof:
+        buf.write(f"  {p['own_ms_per_cycle']:8.3f} own {p['cum_ms_per_cycle']:8.3f} cum {p['calls_per_cycle']:8.1f} "
+                  f"calls  {p['function']}\n")
+    print(buf.getvalue(), end="", flush=True)
+    return out
