@@ -13,8 +13,8 @@ e0' the lateral speed now (v sin of the heading relative to the lane), and D the
 manoeuvre: for a change, the expected time to the line crossing (``time_to_lane_change_s``) plus
 the half-duration of a lane change after the crossing (``lc_half_s``, measured on the shared lane
 changes, scripts/lane_change_duration.py), for keep ``keep_settle_s``. Poses' yaw is the direction
-of travel along the path. All vehicles at once: one projection per lane (numpy), one interpolation
-over the concatenated routes.
+of travel along the path. All vehicles at once: one projection per lane (numpy), two interpolations
+(position, tabulated normal) over the concatenated routes, every row in the message's order.
 
 Pure numpy; no ROS. The node writes the poses into ``VehicleIntention.paths`` (ros/cdr_answer.py).
 """
@@ -168,7 +168,8 @@ class Routes:
         self.y = np.concatenate(ys)
         self.z = self.x + 1j * self.y
         self.s = np.concatenate(ss)
-        self._dir_s, self._dir_z = _direction_table(self.s, self.z)
+        self._dir_s, dirs = _direction_table(self.s, self.z)
+        self._normal_z = 1j * dirs
         self._count = np.array([len(v) for v in xs], dtype=np.int64)
         self._first = np.r_[0, np.cumsum(self._count)[:-1]].astype(np.int64)
         self._segments = []                   # per route: segment starts, vectors, squared lengths, arc lengths
@@ -240,13 +241,13 @@ class Routes:
         return s, e, np.angle(dj)
 
     def point(self, lane: np.ndarray, s: np.ndarray):
-        """Position and unit direction (to 1e-5, `_direction_table`), as complex numbers x + iy, at global
-        arc length s (clipped to each lane's route)."""
+        """Position and unit left normal (i x the direction; unit to 1e-5, `_direction_table`), as complex
+        numbers x + iy, at global arc length s (clipped to each lane's route)."""
         lo, hi = self.start[lane], self.end[lane] - 1e-6
         if s.ndim > lo.ndim:
             lo, hi = lo[:, None], hi[:, None]
         s = np.clip(s, lo, hi)
-        return np.interp(s, self.s, self.z), np.interp(s, self._dir_s, self._dir_z)
+        return np.interp(s, self.s, self.z), np.interp(s, self._dir_s, self._normal_z)
 
 
 def _direction_table(s: np.ndarray, z: np.ndarray):
@@ -365,22 +366,32 @@ class PathPredictor:
         u = np.minimum(t / D[..., None], 1.0)                                            # (N, 3, K)
         e = e0[..., None] + u * (g1[..., None] + u * (g2[..., None] + u * g3[..., None]))
         sl = s0[..., None] + (v * rel.real)[..., None] * t
-        c, d = self.routes.point(r, sl.reshape(3 * N, K))
-        q = c + d * (1j * e.reshape(3 * N, K))                                           # normal: direction x i
+        c, nrm = self.routes.point(r, sl.reshape(3 * N, K))
+        q = c + nrm * e.reshape(3 * N, K)
         step = np.empty_like(q)
         step[:, 0] = q[:, 0] - z0
         np.subtract(q[:, 1:], q[:, :-1], out=step[:, 1:])
+        # the yaw is the direction of the step from the previous pose (the lane's where the vehicle stands
+        # still); its quaternion (0, 0, sin(yaw / 2), cos(yaw / 2)) from the half-angle vector
+        # step / |step| + 1, which points along step + |step|
         n = np.abs(step)
-        w = np.where(n > 1e-3, step * (1.0 / np.maximum(n, 1e-12)), d)                    # unit direction
-        blank = ~hr.reshape(-1)
-        if blank.any():
-            q[blank] = 0.0
-            w[blank] = 1.0
+        h = step + n
+        still = n <= 1e-3
+        if still.any():
+            h[still] = 1.0 - 1j * nrm[still]                                             # direction + 1
+        m = np.abs(h)
+        back = m <= 1e-9                                                                  # yaw = pi
+        inv = 1.0 / np.where(back, 1.0, m)
         out = ranked[:, :, 3:].reshape(3 * N, K, 7)
         out[:, :, 0] = q.real
         out[:, :, 1] = q.imag
-        # the yaw's quaternion from its cosine and sine: (0, 0, sin(yaw / 2), cos(yaw / 2))
-        wr = w.real
-        out[:, :, 5] = np.copysign(np.sqrt(np.maximum(0.5 - 0.5 * wr, 0.0)), w.imag)
-        out[:, :, 6] = np.sqrt(np.maximum(0.5 + 0.5 * wr, 0.0))
+        np.multiply(h.imag, inv, out=out[:, :, 5])
+        np.multiply(h.real, inv, out=out[:, :, 6])
+        if back.any():
+            out[:, :, 5][back] = 1.0
+            out[:, :, 6][back] = 0.0
+        blank = ~hr.reshape(-1)
+        if blank.any():
+            out[blank] = 0.0
+            out[blank, :, 6] = 1.0
         return PathSet(None, order, count, p, st.step_s, ranked)

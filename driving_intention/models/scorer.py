@@ -171,19 +171,23 @@ class Scorer:
             cache[steps] = p
         return cache[steps]
 
-    def suffix_loglik(self, logb: np.ndarray, present: np.ndarray, ks: list[int]) -> np.ndarray:
+    def suffix_loglik(self, logb: np.ndarray, present: np.ndarray, ks: list[int], finite: bool = False) -> np.ndarray:
         """Log-likelihoods of the last k steps for each k: (N, C, len(ks)).
 
         One scaled *backward* recursion from the last step gives them all: the suffix that starts at
         step t has likelihood pi_t . (b_t * beta_t), where pi_t = startprob @ A^t is the state
         distribution after t unobserved steps. Rows that underflow are redone in log space.
+        ``finite``: every ``present`` step has finite emissions (checked by the caller).
         """
         N, T, C, Q = logb.shape
         ks = [min(int(k), T) for k in ks]
-        with np.errstate(invalid="ignore", over="ignore"):
-            ok = np.isfinite(logb.reshape(N, T, C * Q).sum(axis=2))
-        if present is not None:
-            ok &= np.asarray(present, bool)
+        if finite and present is not None:
+            ok = np.asarray(present, bool)
+        else:
+            with np.errstate(invalid="ignore", over="ignore"):
+                ok = np.isfinite(logb.reshape(N, T, C * Q).sum(axis=2))
+            if present is not None:
+                ok &= np.asarray(present, bool)
         if Q <= BLOCK_MAX_Q:
             res = self._suffix_block(logb, ok, ks)
         else:
@@ -282,20 +286,24 @@ class Scorer:
         return np.moveaxis(out, 0, 2).transpose(1, 0, 2).copy()                 # (N, C, nk)
 
     def decide_logb(self, logb: np.ndarray, present: np.ndarray | None = None, has_left=None, has_right=None,
-                    rows: np.ndarray | None = None, extra: dict | None = None):
+                    rows: np.ndarray | None = None, extra: dict | None = None, finite: bool = False):
         """Class log-likelihoods (N, 3) and probabilities (N, 3) of windows given as log-emissions.
 
         ``rows`` (N, T, F_all): the windows' feature rows, needed when the decision reads context
         columns (``decision.context_columns``). Rows without a usable step in the whole window (or
         in a suffix the decision reads) are NaN. ``extra`` (a dict) receives ``ttlc`` (N,): the
-        expected time to the line crossing (decision.time_to_change).
+        expected time to the line crossing (decision.time_to_change). ``finite``: the caller vouches that
+        every ``present`` step has finite emissions (the node's windows: not checked again).
         """
         N, T = logb.shape[:2]
-        ok = np.all(np.isfinite(logb), axis=(2, 3))
-        if present is not None:
-            ok &= np.asarray(present, bool)
+        if finite and present is not None:
+            ok = np.asarray(present, bool)
+        else:
+            ok = np.all(np.isfinite(logb), axis=(2, 3))
+            if present is not None:
+                ok &= np.asarray(present, bool)
         ks = dec.suffix_steps(self.model, T)
-        lls = self.suffix_loglik(logb, ok, ks)
+        lls = self.suffix_loglik(logb, ok, ks, finite=True)
         cll = dec.class_loglik(self.model, lls[:, :, ks.index(T)] if T in ks else self.forward(logb, ok))
         good = np.all(np.isfinite(lls), axis=(1, 2))
         ctx = dec.context_features(self.model, rows, ok) if dec.context_columns(self.model) else None

@@ -575,7 +575,7 @@ class OnlinePredictor:
                 rows_s[~present[score]] = np.nan
             ex: dict = {}
             ll[score], prob[score], _ = self.scorer.decide_logb(logb_w[score], present[score], hl[score], hr[score],
-                                                                rows=rows_s, extra=ex)
+                                                                rows=rows_s, extra=ex, finite=True)
             ttlc[score] = ex["ttlc"]
         if self._prior_weight is not None:
             prob = prob * self._prior_weight[None, :]
