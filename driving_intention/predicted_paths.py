@@ -187,6 +187,9 @@ class Routes:
         for a, (p0, d, L2, s_at) in enumerate(self._segments):
             self._pad[a, :len(p0)], self._pad_d[a, :len(p0)] = p0, d
             self._pad_L2[a, :len(p0)], self._pad_s[a, :len(p0)] = L2, s_at
+        self._pad_cd = np.conj(self._pad_d) / self._pad_L2            # r * cd = (along + i left) / length^2
+        self._pad_len = np.sqrt(self._pad_L2)
+        self._pad_th = np.angle(self._pad_d)
         rel = lane_map.relation_matrix
         self.target = np.full((n, 3), -1, dtype=np.int64)
         self.target[:, KEEP] = np.arange(n)
@@ -227,18 +230,15 @@ class Routes:
         return s, e, th
 
     def _project_batch(self, lane: np.ndarray, q: np.ndarray):
-        p0, d, L2 = self._pad[lane], self._pad_d[lane], self._pad_L2[lane]              # (m, S)
-        r = q[:, None] - p0
-        w = r * np.conj(d)
-        u = np.clip(w.real / L2, 0.0, 1.0)
-        off = r - u * d
-        dist2 = off.real ** 2 + off.imag ** 2
+        r = q[:, None] - self._pad[lane]                                                # (m, S)
+        w = r * self._pad_cd[lane]                                                     # (along + i left) / L^2
+        u = np.clip(w.real, 0.0, 1.0)
+        dist2 = np.abs(r - u * self._pad_d[lane]) ** 2
         j = np.argmin(dist2, axis=1)
         rows = np.arange(len(lane))
-        dj = d[rows, j]
-        s = self._pad_s[lane, j] + u[rows, j] * np.sqrt(L2[rows, j])
+        s = self._pad_s[lane, j] + u[rows, j] * self._pad_len[lane, j]
         e = np.sign(w[rows, j].imag) * np.sqrt(dist2[rows, j])
-        return s, e, np.angle(dj)
+        return s, e, self._pad_th[lane, j]
 
     def point(self, lane: np.ndarray, s: np.ndarray):
         """Position and unit left normal (i x the direction; unit to 1e-5, `_direction_table`), as complex

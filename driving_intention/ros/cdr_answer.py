@@ -131,11 +131,9 @@ class _Tails:
         """The 24 bytes before each path's poses: intention, padding, probability, time_step, pose count."""
         N = u8.shape[0]
         head = u8[:, :, :24]
-        head[...] = 0
+        head[...] = np.frombuffer(b"\x00" * 8 + paths.step_bytes + _U32.pack(k) + b"\x00" * 4, np.uint8)
         head[:, :, 0] = intention
         head[:, :, 4:8] = np.ascontiguousarray(prob, dtype="<f4").view(np.uint8).reshape(N, 3, 4)
-        head[:, :, 8:16] = np.frombuffer(paths.step_bytes, np.uint8)
-        head[:, :, 16:20] = np.frombuffer(_U32.pack(k), np.uint8)
 
     def append(self, parts: list, i: int, n: int) -> int:
         """Append vehicle i's tail for a start at offset n (4-aligned); returns its length."""
