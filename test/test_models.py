@@ -35,6 +35,27 @@ def test_scaled_forward_equals_log_forward_and_survives_underflow(rng):
     sc.log_trans = np.log(np.where(sc.trans > 0, sc.trans, 1e-300))
     ll = sc.forward(logb)
     assert np.all(np.isfinite(ll))
+    np.testing.assert_allclose(ll, sc._forward_log(lb), rtol=1e-9, atol=1e-6)   # and right, not only finite
+
+
+@pytest.mark.parametrize("path", ["block", "batched"])
+def test_suffix_likelihoods_survive_underflow(path, rng, monkeypatch):
+    # emissions over hundreds of nats, then transitions that make the scaled recursion underflow: the
+    # suffix likelihoods still equal the log-space forward algorithm on each suffix
+    import driving_intention.models.scorer as scorer_mod
+    monkeypatch.setattr(scorer_mod, "BLOCK_MAX_Q", 99 if path == "block" else 0)
+    sc = Scorer(small_model("continuous"))
+    logb = rng.normal(-50, 400, (40, 9, sc.C, sc.Q))
+    for trans in (None, np.eye(sc.Q) * (1 - 1e-290) + 1e-290 / sc.Q):
+        if trans is not None:
+            sc.trans = np.broadcast_to(trans, sc.trans.shape).copy()
+            sc.log_trans = np.log(sc.trans)
+            sc.__dict__.pop("_block_mats", None)
+            sc.__dict__.pop("_start_cache", None)
+        got = sc.suffix_loglik(logb, None, [9, 3, 1])
+        for j, k in enumerate([9, 3, 1]):
+            ref = sc._forward_log(logb[:, 9 - k:], sc._start_after(9 - k))
+            np.testing.assert_allclose(got[:, :, j], ref, rtol=1e-9, atol=1e-6)
 
 
 @pytest.mark.parametrize("kind", ["continuous", "discrete"])

@@ -156,13 +156,42 @@ def _validate_mlp(model, D: int) -> None:
     arrays.update(a)
 
 
+_STACKED: dict = {}           # id(mlp_W1) -> (mlp_W1, the members' weights stacked for one product each)
+
+
+def _stacked(A: dict):
+    """The members' layers side by side: 1 / the input scale, W1 with b1 as its last row (D + 1, n H),
+    W2 block-diagonal (n H, 3 n) and b2 (3 n): all members take one matrix product per layer."""
+    W1 = A["mlp_W1"]
+    hit = _STACKED.get(id(W1))
+    if hit is not None and hit[0] is W1:
+        return hit[1]
+    n, H, D = W1.shape
+    w2 = np.zeros((n * H, n * N_CLASSES))
+    for m in range(n):
+        w2[m * H:(m + 1) * H, m * N_CLASSES:(m + 1) * N_CLASSES] = A["mlp_W2"][m].T
+    # the first layer's bias as one more input row (the features get a column of ones): one pass less
+    w1 = np.vstack([W1.transpose(2, 0, 1).reshape(D, n * H), A["mlp_b1"].reshape(1, n * H)])
+    st = (1.0 / A["mlp_in_scale"], w1, w2, A["mlp_b2"].reshape(n * N_CLASSES))
+    if len(_STACKED) > 64:
+        _STACKED.clear()
+    _STACKED[id(W1)] = (W1, st)
+    return st
+
+
 def mlp_logits(model, f: np.ndarray) -> np.ndarray:
     """(N, D) decision features -> (n_members, N, 3) output logits of the MLP members."""
     A = model.decision_arrays
-    x = (f - A["mlp_in_mean"]) / A["mlp_in_scale"]
-    # batched matrix products over the members (BLAS per member; einsum here was 4x slower)
-    hidden = np.maximum(x @ np.swapaxes(A["mlp_W1"], 1, 2) + A["mlp_b1"][:, None, :], 0.0)   # (n, N, H)
-    return hidden @ np.swapaxes(A["mlp_W2"], 1, 2) + A["mlp_b2"][:, None, :]
+    inv, w1, w2, b2 = _stacked(A)
+    N, D = f.shape
+    x = np.empty((N, D + 1))
+    np.subtract(f, A["mlp_in_mean"], out=x[:, :D])
+    x[:, :D] *= inv
+    x[:, D] = 1.0
+    hidden = x @ w1                                                                     # (N, n H)
+    np.maximum(hidden, 0.0, out=hidden)
+    out = hidden @ w2 + b2                                                              # (N, 3 n)
+    return out.reshape(N, -1, N_CLASSES).transpose(1, 0, 2)
 
 
 def context_columns(model) -> list[int]:

@@ -28,6 +28,7 @@ from . import decision as dec
 from .model import Z_CLIP, IntentionModel
 
 LOG_2PI = np.log(2 * np.pi)
+RESCALE_EVERY = 3      # suffix likelihoods: the backward variables are rescaled every this many steps
 BLOCK_MAX_Q = 4        # suffix likelihoods: block-diagonal products up to this many states, batched beyond
 
 
@@ -135,14 +136,17 @@ class Scorer:
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             alpha = pi[:, None, :] * b[0]
             sc = alpha @ ones
+            small = sc[..., 0].min(axis=0) < 1e-250                             # near underflow: redone
             alpha = alpha / sc
             logs = np.log(sc[..., 0])
             for t in range(1, T):
                 alpha = (alpha @ A) * b[t]
                 sc = alpha @ ones
+                small |= sc[..., 0].min(axis=0) < 1e-250
                 alpha = alpha / sc
                 logs += np.log(sc[..., 0])
         ll = (logs + m.sum(axis=0)).T                                           # (N, C)
+        ll[small] = np.nan
         bad = ~np.isfinite(ll)
         if bad.any():
             rows = np.flatnonzero(bad.any(axis=1))
@@ -241,6 +245,7 @@ class Scorer:
         starts = {T - k: j for j, k in enumerate(ks)}
         first = min(starts)
         out = np.empty((N, C, len(ks)))
+        small = np.zeros(N, bool)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             u = None
             logC = np.zeros((N, C))
@@ -248,13 +253,18 @@ class Scorer:
                 v = b[:, t] if u is None else b[:, t] * u
                 if t in starts:
                     pi = self._start_after(t).reshape(C * Q)
-                    out[:, :, starts[t]] = np.log((v * pi) @ sm) + m[:, t] + logC
+                    lik = (v * pi) @ sm
+                    small |= lik.min(axis=1) < 1e-250
+                    out[:, :, starts[t]] = np.log(lik) + m[:, t] + logC
                 if t > first:
                     u = v @ bd
-                    sc = u @ sm
-                    u /= np.repeat(sc, Q, axis=1)
-                    logC += np.log(sc)
                     logC += m[:, t]
+                    if (T - t) % RESCALE_EVERY == 0:     # rescaled every few steps; a row whose scale came
+                        sc = u @ sm                      # near underflow is redone in log space (NaN here)
+                        small |= sc.min(axis=1) < 1e-250
+                        u /= np.repeat(sc, Q, axis=1)
+                        logC += np.log(sc)
+        out[small] = np.nan
         return out
 
     def _suffix_batched(self, logb: np.ndarray, ok: np.ndarray, ks: list[int]) -> np.ndarray:
@@ -270,6 +280,7 @@ class Scorer:
         ones = np.ones((Q, 1))
         starts = {T - k: j for j, k in enumerate(ks)}
         out = np.empty((len(ks), C, N))
+        small = np.zeros(N, bool)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             u = np.ones((C, N, Q))
             logC = np.zeros((C, N))
@@ -277,12 +288,16 @@ class Scorer:
                 v = b[t] * u
                 if t in starts:
                     pi = self._start_after(t)                                   # (C, Q)
-                    out[starts[t]] = np.log((v * pi[:, None, :]) @ ones)[..., 0] + m[t] + logC
+                    lik = ((v * pi[:, None, :]) @ ones)[..., 0]
+                    small |= lik.min(axis=0) < 1e-250
+                    out[starts[t]] = np.log(lik) + m[t] + logC
                 if t > 0 and t > min(starts):
                     u = v @ At
                     sc = u @ ones
+                    small |= sc[..., 0].min(axis=0) < 1e-250
                     u = u / sc
                     logC = logC + np.log(sc[..., 0]) + m[t]
+        out[:, :, small] = np.nan                                               # redone in log space
         return np.moveaxis(out, 0, 2).transpose(1, 0, 2).copy()                 # (N, C, nk)
 
     def decide_logb(self, logb: np.ndarray, present: np.ndarray | None = None, has_left=None, has_right=None,
