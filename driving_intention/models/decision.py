@@ -260,6 +260,14 @@ def log_softmax(z: np.ndarray) -> np.ndarray:
     return e - np.log(np.sum(np.exp(e), axis=-1, keepdims=True))
 
 
+def softmax(z: np.ndarray) -> np.ndarray:
+    """exp(log_softmax(z)) in fewer passes (a row of -inf only gives NaN, as there)."""
+    m = np.max(z, axis=-1, keepdims=True)
+    e = np.exp(z - np.where(np.isfinite(m), m, 0.0))
+    e /= e.sum(axis=-1, keepdims=True)
+    return e
+
+
 def _lse(a, axis):
     m = np.max(a, axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
@@ -297,21 +305,23 @@ def decide(model, ll_suffix: np.ndarray, has_left: np.ndarray | None = None,
     """
     ll_suffix = np.asarray(ll_suffix, dtype=np.float64)
     mask = model.decision.get("topology_mask", False) and has_left is not None and has_right is not None
+    # the topology mask as an additive term: -inf for a side without a lane
+    add = None
+    if mask:
+        add = np.zeros((ll_suffix.shape[0], N_CLASSES))
+        add[~np.asarray(has_left, bool), 0] = -np.inf
+        add[~np.asarray(has_right, bool), 1] = -np.inf
 
     def masked(z):
-        if mask:
-            z = z.copy()
-            z[..., ~np.asarray(has_left, bool), 0] = -np.inf
-            z[..., ~np.asarray(has_right, bool), 1] = -np.inf
-        return z
+        return z if add is None else z + add
 
     if model.decision["type"] == "bayes":
         z = class_loglik(model, ll_suffix[:, :, -1]) + model.log_prior[None, :]
         return np.exp(log_softmax(masked(z)))
     f = features(model, ll_suffix, context)
-    p = np.exp(log_softmax(masked(f @ model.decision_arrays["W"].T + model.decision_arrays["b"][None, :])))
+    p = softmax(masked(f @ model.decision_arrays["W"].T + model.decision_arrays["b"][None, :]))
     if mlp_members(model):
-        p = 0.5 * (p + np.exp(log_softmax(masked(mlp_logits(model, f)))).mean(axis=0))
+        p = 0.5 * (p + softmax(masked(mlp_logits(model, f))).mean(axis=0))
     return p
 
 
@@ -350,7 +360,7 @@ def time_to_change(model, horizons: np.ndarray | None, ll_whole: np.ndarray, pro
     if horizons is None or N == 0:
         return out
     ok = np.all(np.isfinite(prob), axis=1)
-    best = np.argmax(np.nan_to_num(prob, nan=-1.0), axis=1)
+    best = np.argmax(np.where(np.isnan(prob), -1.0, prob), axis=1)
     cls = np.asarray(model.component_class)
     for c in (0, 1):
         sel = cls == c
