@@ -37,6 +37,8 @@ _POSE_BYTES = (3 + 4 + 36) * 8             # Point, Quaternion, covariance[36]
 _TWIST_BYTES = (3 + 3 + 36) * 8            # linear, angular, covariance[36]
 _TAIL_BYTES = 3 * 4                        # float32 length, width, existence_probability
 _MIN_VEHICLE_BYTES = 4 + 1 + _POSE_BYTES + 1 + _TWIST_BYTES + _TAIL_BYTES
+# from a vehicle's (8-aligned) pose to its end: pose, has_twist, padding to 8, twist, tail
+_VEHICLE_REST = ((((_POSE_BYTES + 1 + 7) & ~7) + _TWIST_BYTES + 3) & ~3) + _TAIL_BYTES
 
 
 class MalformedMessage(ValueError):
@@ -94,24 +96,30 @@ def decode_tracked_array(buf) -> Decoded | None:
         # more vehicles than the bytes can hold: malformed for certain, and not worth an allocation
         raise MalformedMessage(f"TrackedVehicleArray announces {n} vehicles in {end} bytes")
     ids = [None] * n
-    pose_at = np.empty(n, dtype=np.int64)
-    flag_at = np.empty(n, dtype=np.int64)
-    twist_at = np.empty(n, dtype=np.int64)
-    tail_at = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        got = _string(buf, o, end)
-        if got is None:
+    at = [0] * n                            # each vehicle's pose offset; the rest follows from it
+    unpack, base = _U32.unpack_from, _BASE
+    for i in range(n):                      # _string, inlined: the id, then the fixed-size rest
+        o = (o + 3) & ~3
+        if base + o + 4 > end:
             return None
-        ids[i], o = got
-        o = (o + 7) & ~7
-        pose_at[i] = o
-        o += _POSE_BYTES
-        flag_at[i] = o
-        o = (o + 1 + 7) & ~7
-        twist_at[i] = o
-        o = (o + _TWIST_BYTES + 3) & ~3
-        tail_at[i] = o
-        o += _TAIL_BYTES
+        (m,) = unpack(buf, base + o)
+        o += 4
+        if m == 0 or base + o + m > end:
+            return None
+        raw = buf[base + o:base + o + m]
+        if raw.find(b"\x00") != m - 1:
+            return None
+        try:
+            ids[i] = raw[:-1].decode("utf-8")
+        except UnicodeDecodeError:
+            return None
+        o = (o + m + 7) & ~7
+        at[i] = o
+        o += _VEHICLE_REST
+    pose_at = np.array(at, dtype=np.int64)
+    flag_at = pose_at + _POSE_BYTES
+    twist_at = (flag_at + 1 + 7) & ~7
+    tail_at = (twist_at + _TWIST_BYTES + 3) & ~3
     if _BASE + o > end:
         return None
     f8 = np.frombuffer(buf, dtype="<f8", count=(end - _BASE) // 8, offset=_BASE)

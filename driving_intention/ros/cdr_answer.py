@@ -62,6 +62,7 @@ class _Writer:
 
 _CHUNKS: dict = {}                        # string -> its CDR bytes (length, bytes, NUL), padded to 4 or not
 _CHUNKS_MAX = 100_000
+_SRI: dict = {}                           # (status, reason, intention, offset % 4) -> their bytes
 
 
 def _chunk(s: str, pad: bool) -> bytes:
@@ -174,16 +175,23 @@ def _entries(parts: list, n: int, ans, keep: list, prob, ll, end: bytes, ttlc, p
         tails = None
     status, intention = ans.status.tolist(), ans.intention.tolist()
     reason, lane_id, ids = ans.reason, ans.lane_id, ans.ids
-    chunk, append = _chunk, parts.append
+    chunk, append, sri, chunks = _chunk, parts.append, _SRI, _CHUNKS
+    if tails is not None:                      # the tails' pieces as locals (the loop's hot part)
+        t_heads, t_a, t_at, t_count, la = tails.heads, tails.a, tails.a_at, tails.count, tails.la
     for i in keep:
-        c = chunk(ids[i], False)
+        c = chunks.get((ids[i], False)) or chunk(ids[i], False)
         append(c)
         n += len(c)
-        # status (uint8), the reason string (4-aligned), intention (uint8), padding to 4
-        pad = (-(n + 1)) & 3
-        r = chunk(str(reason[i]), False)
-        b = bytes((status[i],)) + _PAD[pad] + r + bytes((intention[i],))
-        b += _PAD[(-(n + len(b))) & 3]
+        # status (uint8), the reason string (4-aligned), intention (uint8), padding to 4: cached by
+        # (status, reason, intention, offset modulo 4)
+        key = (status[i], reason[i], intention[i], n & 3)
+        b = sri.get(key)
+        if b is None:
+            b = bytes((status[i],)) + _PAD[(-(n + 1)) & 3] + chunk(str(reason[i]), False) + bytes((intention[i],))
+            b += _PAD[(-(n + len(b))) & 3]
+            if len(sri) >= _CHUNKS_MAX:
+                sri.clear()
+            sri[key] = b
         append(b)
         n += len(b)
         if n & 7:
@@ -192,11 +200,23 @@ def _entries(parts: list, n: int, ans, keep: list, prob, ll, end: bytes, ttlc, p
         else:
             append(ma[52 * i:52 * i + 52])
             n += 52
-        c = chunk(str(lane_id[i]), True)
+        c = chunks.get((lane_id[i], True)) or chunk(str(lane_id[i]), True)
         append(c)
         n += len(c)
-        if tails is not None:
-            n += tails.append(parts, i, n)
+        if tails is not None:                  # _Tails.append, inlined
+            append(t_heads[8 * i:8 * i + 8])
+            k = t_count[i]
+            if k:
+                a0 = t_at[i]
+                if n & 7:                      # the first path starts at 4 modulo 8: no padding
+                    append(t_a[a0:a0 + 20])
+                    append(t_a[a0 + 24:a0 + k * la])
+                    n += 4 + k * la
+                else:
+                    append(t_a[a0:a0 + k * la])
+                    n += 8 + k * la
+            else:
+                n += 8
             continue
         append(bytes(heads[i]))
         n += 8
