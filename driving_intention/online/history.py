@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..resample import TIME_EPS, States, states_at
+from ..resample import SUB_DT, TIME_EPS, States, n_sub_steps, states_at
 
 EMPTY_K = np.iinfo(np.int64).min
 UNKNOWN = 255
@@ -146,8 +146,19 @@ class VehicleHistory:
 
     def states(self, slots: np.ndarray, q: np.ndarray, smooth_s: float, max_gap_s: float,
                max_extrapolation_s: float) -> States:
-        """Smoothed states of vehicles ``slots`` at times ``q`` (one each; resample.states_at)."""
-        return states_at(self.obs_t[slots], self.obs_v[slots], q, smooth_s, max_gap_s, max_extrapolation_s)
+        """Smoothed states of vehicles ``slots`` at times ``q`` (one each; resample.states_at).
+
+        Only the newest observations the queries can reach go to states_at: per vehicle those after its
+        earliest smoothing sub-time and the last one at or before it (the same result; the older ones
+        are never read, and a full history is 5 x history_len values per vehicle)."""
+        ot = self.obs_t[slots]
+        if ot.size == 0:
+            return states_at(ot, self.obs_v[slots], q, smooth_s, max_gap_s, max_extrapolation_s)
+        q = np.asarray(q, dtype=np.float64)
+        earliest = q - SUB_DT * (n_sub_steps(smooth_s) - 1)
+        need = int((ot > earliest[:, None] + TIME_EPS).sum(axis=1).max()) + 1
+        lo = max(self.K - need, 0)
+        return states_at(ot[:, lo:], self.obs_v[slots, lo:], q, smooth_s, max_gap_s, max_extrapolation_s)
 
     # ------------------------------------------------------------------ grid rows
     def cached(self, slots: np.ndarray, k: np.ndarray) -> np.ndarray:
