@@ -44,8 +44,11 @@ class VehicleHistory:
                 b[:old] = a
             setattr(self, name, b)
         K, R = self.K, self.R
-        g("obs_t", (K,), -np.inf)
-        g("obs_v", (K, 5), np.nan)
+        # observations in a buffer twice as long: the vehicle's K newest are at head .. head + K - 1, an
+        # append moves head on by one and writes one place; every K appends the K are moved back to 0
+        g("obs_t", (2 * K,), -np.inf)
+        g("obs_v", (2 * K, 5), np.nan)
+        g("head", (), 0, np.int64)
         g("newest", (), -np.inf)
         g("first", (), np.inf)
         g("ck", (R,), EMPTY_K, np.int64)          # grid index held by each ring place
@@ -83,6 +86,7 @@ class VehicleHistory:
     def clear(self, slots: np.ndarray) -> None:
         self.obs_t[slots] = -np.inf
         self.obs_v[slots] = np.nan
+        self.head[slots] = 0
         self.newest[slots] = -np.inf
         self.first[slots] = np.inf
         self.ck[slots] = EMPTY_K
@@ -106,42 +110,72 @@ class VehicleHistory:
         return ids, np.fromiter((self.slot[i] for i in ids), dtype=np.int64, count=len(ids))
 
     # ------------------------------------------------------------------ observations
+    def window(self, slots: np.ndarray, last: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The observations (times (n, L), values (n, L, 5)) of vehicles ``slots``, oldest first: all K,
+        or the ``last`` L."""
+        K = self.K
+        L = K if last is None else min(int(last), K)
+        cols = self.head[slots][:, None] + np.arange(K - L, K)
+        rows = slots[:, None]
+        return self.obs_t[rows, cols], self.obs_v[rows, cols]
+
+    def times(self, slot: int) -> np.ndarray:
+        """One vehicle's K observation times, oldest first (a view)."""
+        h = int(self.head[slot])
+        return self.obs_t[slot, h:h + self.K]
+
+    def values(self, slot: int) -> np.ndarray:
+        h = int(self.head[slot])
+        return self.obs_v[slot, h:h + self.K]
+
+    def newest_values(self, slots: np.ndarray) -> np.ndarray:
+        """(n, 5) each vehicle's newest observation."""
+        return self.obs_v[slots, self.head[slots] + self.K - 1]
+
     def append(self, slots: np.ndarray, t: float, vals: np.ndarray) -> None:
         """Observations at stamp ``t`` newer than each vehicle's newest (one per slot, vals (n, 5))."""
         if slots.size == 0:
             return
-        ot = self.obs_t[slots]
-        ov = self.obs_v[slots]
-        ot[:, :-1] = ot[:, 1:]
-        ov[:, :-1] = ov[:, 1:]
-        ot[:, -1] = t
-        ov[:, -1] = vals
-        self.obs_t[slots] = ot
-        self.obs_v[slots] = ov
+        K = self.K
+        h = self.head[slots]
+        full = h >= K
+        if full.any():                              # back to the buffer's start (every K appends)
+            fs = slots[full]
+            self.obs_t[fs, :K] = self.obs_t[fs, K:]
+            self.obs_v[fs, :K] = self.obs_v[fs, K:]
+            self.obs_t[fs, K:] = -np.inf
+            self.obs_v[fs, K:] = np.nan
+            h = np.where(full, 0, h)
+        h = h + 1
+        self.obs_t[slots, h + K - 1] = t
+        self.obs_v[slots, h + K - 1] = vals
+        self.head[slots] = h
         self.newest[slots] = t
         self.first[slots] = np.minimum(self.first[slots], t)
 
     def insert(self, slot: int, t: float, val: np.ndarray) -> None:
         """One observation older than the vehicle's newest, put in its place (the oldest falls out)."""
-        ot = self.obs_t[slot]
+        ot = self.times(slot)                      # views: written in place
+        ov = self.values(slot)
         pos = int(np.searchsorted(ot, t))          # ot[pos - 1] < t < ot[pos]
         if pos == 0:
             return                                 # older than everything kept
-        self.obs_t[slot, :pos - 1] = ot[1:pos]
-        self.obs_v[slot, :pos - 1] = self.obs_v[slot, 1:pos]
-        self.obs_t[slot, pos - 1] = t
-        self.obs_v[slot, pos - 1] = val
+        ot[:pos - 1] = ot[1:pos].copy()
+        ov[:pos - 1] = ov[1:pos].copy()
+        ot[pos - 1] = t
+        ov[pos - 1] = val
         self.first[slot] = min(self.first[slot], t)
 
     def has_observation_at(self, slot: int, t: float) -> bool:
-        return bool(np.any(np.abs(self.obs_t[slot] - t) <= TIME_EPS))
+        return bool(np.any(np.abs(self.times(slot) - t) <= TIME_EPS))
 
     def neighbours(self, slot: int, t: float) -> tuple[np.ndarray | None, float, np.ndarray | None, float]:
         """The vehicle's observations just before and after ``t`` (value, stamp), None where there is none."""
-        ot = self.obs_t[slot]
+        ot = self.times(slot)
+        ov = self.values(slot)
         pos = int(np.searchsorted(ot, t))
-        lo = (self.obs_v[slot, pos - 1], float(ot[pos - 1])) if pos > 0 and np.isfinite(ot[pos - 1]) else (None, -np.inf)
-        hi = (self.obs_v[slot, pos], float(ot[pos])) if pos < self.K else (None, np.inf)
+        lo = (ov[pos - 1].copy(), float(ot[pos - 1])) if pos > 0 and np.isfinite(ot[pos - 1]) else (None, -np.inf)
+        hi = (ov[pos].copy(), float(ot[pos])) if pos < self.K else (None, np.inf)
         return lo[0], lo[1], hi[0], hi[1]
 
     def states(self, slots: np.ndarray, q: np.ndarray, smooth_s: float, max_gap_s: float,
@@ -151,14 +185,15 @@ class VehicleHistory:
         Only the newest observations the queries can reach go to states_at: per vehicle those after its
         earliest smoothing sub-time and the last one at or before it (the same result; the older ones
         are never read, and a full history is 5 x history_len values per vehicle)."""
-        ot = self.obs_t[slots]
-        if ot.size == 0:
-            return states_at(ot, self.obs_v[slots], q, smooth_s, max_gap_s, max_extrapolation_s)
+        if slots.size == 0:
+            ot, ov = self.window(slots)
+            return states_at(ot, ov, q, smooth_s, max_gap_s, max_extrapolation_s)
         q = np.asarray(q, dtype=np.float64)
         earliest = q - SUB_DT * (n_sub_steps(smooth_s) - 1)
-        need = int((ot > earliest[:, None] + TIME_EPS).sum(axis=1).max()) + 1
-        lo = max(self.K - need, 0)
-        return states_at(ot[:, lo:], self.obs_v[slots, lo:], q, smooth_s, max_gap_s, max_extrapolation_s)
+        # (the times of the buffer's other half are older than the window or -inf: not after earliest)
+        after = (self.obs_t[slots] > earliest[:, None] + TIME_EPS).sum(axis=1)
+        ot, ov = self.window(slots, int(after.max()) + 1)
+        return states_at(ot, ov, q, smooth_s, max_gap_s, max_extrapolation_s)
 
     # ------------------------------------------------------------------ grid rows
     def cached(self, slots: np.ndarray, k: np.ndarray) -> np.ndarray:

@@ -417,7 +417,7 @@ class OnlinePredictor:
         lt = H.newest[slots]
         dt = t - lt
         has_prev = np.isfinite(lt) & (dt > 0)
-        last = H.obs_v[slots, -1]
+        last = H.newest_values(slots)
         dist = np.where(has_prev, np.hypot(vals[:, 0] - last[:, 0], vals[:, 1] - last[:, 1]), 0.0)
         implied = np.where(has_prev, dist / np.where(has_prev, dt, 1.0), 0.0)
         # a jump no vehicle can make (or a long gap): start the vehicle's history afresh
