@@ -184,7 +184,7 @@ def test_node_window_rows_match_its_emissions_with_interpolated_steps():
                                     [0.0, 0.05], [14.0 - 0.1 * k, 12.0], [4.5] * 2, [1.8] * 2))
     slots = op.history.slots_for(["a", "b"])
     kk = np.ascontiguousarray(op._window_k(t, 2))
-    cov, exact, _, rows, logb, _ = op.history.gather(slots, kk)
+    cov, exact, _, rows, logb, _, _ = op.history.gather(slots, kk)
     assert (cov & ~exact).sum() > 0 and cov.all()
     np.testing.assert_allclose(op.scorer.log_emissions(rows.reshape(-1, rows.shape[2])).reshape(logb.shape), logb,
                                rtol=1e-9, atol=1e-9)

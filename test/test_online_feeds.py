@@ -56,7 +56,7 @@ def _cycle(op, t):
     ans = op.cycle(t)
     slots = op.history.known(ans.ids)
     kk = np.ascontiguousarray(op._window_k(t, len(ans.ids)))
-    cov, _, _, rows, _, _ = op.history.gather(slots, kk)
+    cov, _, _, rows, _, _, _ = op.history.gather(slots, kk)
     if not set(IDS) <= set(ans.ids):
         return None                                              # before every vehicle has reported
     order = [ans.ids.index(v) for v in IDS]

@@ -59,6 +59,7 @@ class VehicleHistory:
         g("cextrap", (R,), False, bool)
         g("crows", (R, self.n_feat), np.nan)
         g("clogb", (R, self.C, self.Q), np.nan)
+        g("cfin", (R,), False, bool)              # all of the entry's emissions finite
         g("clane", (R,), -1, np.int64)
         g("prev_int", (), UNKNOWN, np.int64)
         g("length", (), 4.5)
@@ -214,11 +215,13 @@ class VehicleHistory:
         self.cextrap[slots, p] = st.extrapolated
         self.crows[slots, p] = rows
         self.clogb[slots, p] = logb
+        self.cfin[slots, p] = np.isfinite(logb.reshape(len(logb), -1).sum(axis=1))   # finite sum: all finite
         self.clane[slots, p] = lane
 
     def gather(self, slots: np.ndarray, k: np.ndarray):
-        """The window entries (N, W, ...) of grid indices k (N, W)."""
+        """The window entries (N, W, ...) of grid indices k (N, W): covered, exact, extrapolated, feature
+        rows, emissions, lane, emissions all finite."""
         p = k % self.R
         s = slots[:, None]
         return (self.ccov[s, p], self.cexact[s, p], self.cextrap[s, p], self.crows[s, p], self.clogb[s, p],
-                self.clane[s, p])
+                self.clane[s, p], self.cfin[s, p])

@@ -544,8 +544,8 @@ class OnlinePredictor:
         W = cfg.window_steps
         kk = np.ascontiguousarray(self._window_k(t, N))
         self._ensure_rows(slots, kk)
-        cov, exact, extrap, rows_w, logb_w, lane_w = H.gather(slots, kk)
-        present = cov & np.all(np.isfinite(logb_w), axis=(2, 3))
+        cov, exact, extrap, rows_w, logb_w, lane_w, fin = H.gather(slots, kk)
+        present = cov & fin
         n_cov = present.sum(1)
         n_exact = (present & exact).sum(1)
         newest_ok = present[:, -1]
@@ -569,14 +569,16 @@ class OnlinePredictor:
         prob = np.full((N, 3), np.nan)
         ttlc = np.full(N, np.nan)
         if score.any():
+            every = bool(score.all())                  # (then no copies of the windows' arrays)
+            sel = slice(None) if every else score
             rows_s = None
             if self._context:
-                rows_s = rows_w[score].copy()
-                rows_s[~present[score]] = np.nan
+                rows_s = rows_w[sel].copy()
+                rows_s[~present[sel]] = np.nan
             ex: dict = {}
-            ll[score], prob[score], _ = self.scorer.decide_logb(logb_w[score], present[score], hl[score], hr[score],
-                                                                rows=rows_s, extra=ex, finite=True)
-            ttlc[score] = ex["ttlc"]
+            ll[sel], prob[sel], _ = self.scorer.decide_logb(logb_w[sel], present[sel], hl[sel], hr[sel],
+                                                            rows=rows_s, extra=ex, finite=True)
+            ttlc[sel] = ex["ttlc"]
         if self._prior_weight is not None:
             prob = prob * self._prior_weight[None, :]
             with np.errstate(invalid="ignore", divide="ignore"):
