@@ -58,7 +58,7 @@ from ..resample import TIME_EPS
 from .config import ConfigError, OnlineConfig  # noqa: F401 (re-exported)
 from .history import UNKNOWN, VehicleHistory
 from .input_monitor import InputMonitor
-from .validation import Batch, StampGate, vehicle_reasons
+from .validation import MAX_STAMP_S, Batch, StampGate, vehicle_reasons
 
 # status codes (same values as driving_intention_msgs/VehicleIntention)
 STATUS_OK, STATUS_INSUFFICIENT_HISTORY, STATUS_OFF_MAP, STATUS_INVALID_INPUT = 0, 1, 2, 3
@@ -257,7 +257,7 @@ class OnlinePredictor:
         assert len(ans.ids) == n
         self._add_paths(ans, batch.speed)
         self._evict()
-        ans.rejected = Counter(r for r in reasons if r)
+        ans.rejected = Counter(filter(None, reasons))
         ans.notices = self._notices
         return ans
 
@@ -278,7 +278,7 @@ class OnlinePredictor:
         ans = self._blank(stamp, batch.ids, reasons)
         ans.status[valid] = STATUS_OK
         self._evict()
-        ans.rejected = Counter(r for r in reasons if r)
+        ans.rejected = Counter(filter(None, reasons))
         ans.notices = self._notices
         return ans
 
@@ -365,6 +365,7 @@ class OnlinePredictor:
         valid = np.array([r == "" for r in reasons], dtype=bool)
         idx = np.flatnonzero(valid)
         slots = H.known([b.ids[i] for i in idx]) if idx.size else np.zeros(0, dtype=np.int64)
+        first_idx, known = idx, slots
         newest = np.where(slots >= 0, H.newest[np.maximum(slots, 0)], -np.inf)
         late = (slots >= 0) & (stamp <= newest + TIME_EPS)
         for j in np.flatnonzero(late):
@@ -382,7 +383,12 @@ class OnlinePredictor:
         if idx.size == 0:
             self._count(reasons)
             return valid, reasons, np.zeros(0, dtype=np.int64)
-        slots = H.slots_for([b.ids[i] for i in idx])
+        kn = np.full(n, -1, dtype=np.int64)     # the slots looked up above, for the vehicles still valid
+        kn[first_idx] = known
+        slots = kn[idx]
+        new = np.flatnonzero(slots < 0)
+        if new.size:
+            slots[new] = H.slots_for([b.ids[i] for i in idx[new]])
         H.length[slots] = b.length[idx]
         H.width[slots] = b.width[idx]
         vals = np.stack([b.x[idx], b.y[idx], np.cos(b.heading[idx]), np.sin(b.heading[idx]), b.speed[idx]], axis=1)
@@ -397,9 +403,7 @@ class OnlinePredictor:
         return valid, reasons, slots[valid[idx]]
 
     def _count(self, reasons: list) -> None:
-        for r in reasons:
-            if r:
-                self.rejections[r] += 1
+        self.rejections.update(filter(None, reasons))
 
     def _limit(self, b: Batch, valid: np.ndarray, reasons: list) -> None:
         """Keep at most max_vehicles valid vehicles: tracked ones first, then new ones, each in message
@@ -468,6 +472,8 @@ class OnlinePredictor:
         return int(math.floor(t / self.cfg.grid_s + 0.5))
 
     def _grid_time(self, t: float) -> float:
+        if not abs(t) < MAX_STAMP_S:            # a refused absurd stamp: no grid time (int() would overflow)
+            return math.nan
         return self._grid_k(t) * self.cfg.grid_s
 
     def _window_k(self, t: float, n: int) -> np.ndarray:

@@ -4,8 +4,8 @@ Bad input is never a crash and never silent: every check returns the reason that
 message is answered with (STATUS_INVALID_INPUT) and counted under.
 
 * `StampGate` -- the stamp of a message (a TrackedVehicleArray, or one Odometry message) against
-  the newest stamp seen so far. Non-finite, zero and negative stamps are refused. A stamp older
-  than the newest is *normal* (asynchronous V2V: vehicles' messages overtake each other, or a
+  the newest stamp seen so far. Non-finite, zero and negative stamps and stamps from 2^31 s on
+  (beyond a ROS time) are refused. A stamp older than the newest is *normal* (asynchronous V2V: vehicles' messages overtake each other, or a
   whole array arrives late) and passes; order is checked per vehicle (online/history.py) against
   ``reorder_allowance_s``. A jump of the clock, more than ``reset_backward_s`` back or
   ``max_forward_jump_s`` ahead, is refused unless ``confirm_jump_messages`` consecutive messages
@@ -64,6 +64,9 @@ class Batch:
             raise ValueError(f"Batch.reasons has {len(self.reasons)} entries, expected {n}")
 
 
+MAX_STAMP_S = 2.0 ** 31          # builtin_interfaces/Time.sec is an int32: no stamp of a ROS message is later
+
+
 class StampGate:
     """The feed's clock: the newest stamp seen, and the rule for a message's stamp (module docstring)."""
 
@@ -83,6 +86,8 @@ class StampGate:
             return False, "stamp of zero (unset header stamp)", False
         if stamp < 0:
             return False, "negative stamp", False
+        if stamp >= MAX_STAMP_S:
+            return False, "stamp beyond a ROS time's range (2^31 s)", False
         last = self.newest
         if not math.isfinite(last):
             self.newest = float(stamp)
@@ -119,9 +124,17 @@ def vehicle_reasons(b: Batch, cfg: OnlineConfig) -> list:
         bad_speed = sp_known & (~np.isfinite(b.speed) | (b.speed < -1.0) | (b.speed > cfg.max_speed_mps))
         bad_size = ~(np.isfinite(b.length) & np.isfinite(b.width)) | (b.length <= 0) | (b.width <= 0) | \
             (b.length > cfg.max_dimension_m) | (b.width > cfg.max_dimension_m)
-    seen = set()
     pre = b.reasons
-    for i, vid in enumerate(b.ids):
+    ids = b.ids
+    try:
+        # the usual message: distinct, non-empty string ids, nothing refused before, all values plausible
+        if (pre is None or not any(pre)) and not (bad_pos | bad_head | bad_speed | bad_size).any() and \
+                len(set(ids)) == n and all(type(v) is str for v in ids) and "" not in ids:
+            return reasons
+    except TypeError:                      # an unhashable id: the loop below names it
+        pass
+    seen = set()
+    for i, vid in enumerate(ids):
         if not isinstance(vid, str):
             reasons[i] = "vehicle id is not a string"
         elif vid == "":
