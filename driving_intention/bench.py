@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cycle_profile import synthetic_messages
 from .measure import percentile, rss_mb
 
 REPO = Path(__file__).resolve().parents[1]
@@ -147,14 +148,6 @@ def _windows_for(model, samples):
 
 
 # ---------------------------------------------------------------------- node cycle
-def _messages(n: int, count: int, seed: int = 0):
-    from .ros.convert import make_tracked_array
-    from .traffic import SyntheticTraffic
-    tr = SyntheticTraffic(n, seed=seed)
-    return [make_tracked_array(f.stamp, "map", f.ids, f.x, f.y, f.heading, f.speed, f.length, f.width)
-            for f in tr.frames(count)]
-
-
 def bench_node_cycle(quick: bool) -> list[dict]:
     from std_msgs.msg import Header
 
@@ -201,7 +194,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     warm, meas = 60, (150 if quick else 600)
     for n in (10, 50, 200):
         # the node's path: the serialized message as the raw subscription hands it over (ros/cdr.py)
-        msgs = [serialize_message(m) for m in _messages(n, warm + meas)]
+        msgs = [serialize_message(m) for m in synthetic_messages(n, warm + meas)]
         ops = {k: (cls(m, lm) if cfg is None else cls(m, lm, cfg)) for k, (m, cls, cfg, _) in variants.items()}
         times = {k: [] for k in variants}
         ok = 0
@@ -262,7 +255,7 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
     from rclpy.serialization import serialize_message
     # serialized up front: the publisher hands the bytes to DDS as a C++ tracker would, so the latency
     # is the node's (and DDS's), not the 1.5 ms rclpy spends serializing 200 vehicles in Python
-    msgs = [(m.header.stamp.sec, m.header.stamp.nanosec, serialize_message(m)) for m in _messages(n, count, seed=3)]
+    msgs = [(m.header.stamp.sec, m.header.stamp.nanosec, serialize_message(m)) for m in synthetic_messages(n, count, seed=3)]
     rclpy.init()
     sent: dict = {}
     lat = []
@@ -461,7 +454,7 @@ def bench_scale(quick: bool) -> list[dict]:
     out = []
     for n in (10, 50, 200, 500, 1000, 2000):
         warm, meas = 50, (30 if quick else 120)
-        msgs = [serialize_message(m) for m in _messages(n, warm + meas, seed=11)]
+        msgs = [serialize_message(m) for m in synthetic_messages(n, warm + meas, seed=11)]
         for paths in (True, False):
             op = OnlinePredictor(model, lm, OnlineConfig(paths=paths, max_vehicles=max(2000, n)))
             times = []
@@ -498,7 +491,7 @@ def bench_partition(quick: bool, n: int = 2000) -> dict:
     count = 12 if quick else 40
     warm = 6
     print(f"partition: building {count} messages of {n} vehicles ...", flush=True)
-    msgs = [serialize_message(m) for m in _messages(n, count + warm, seed=5)]
+    msgs = [serialize_message(m) for m in synthetic_messages(n, count + warm, seed=5)]
     rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=count + warm)
     rclpy.init()
     out = {"vehicles": n, "messages": count}

@@ -46,6 +46,15 @@ STAGES = [
 ]
 
 
+def synthetic_messages(n: int, count: int, seed: int = 0):
+    """``count`` TrackedVehicleArray messages of synthetic traffic (traffic.py) with ``n`` vehicles."""
+    from .ros.convert import make_tracked_array
+    from .traffic import SyntheticTraffic
+    tr = SyntheticTraffic(n, seed=seed)
+    return [make_tracked_array(f.stamp, "map", f.ids, f.x, f.y, f.heading, f.speed, f.length, f.width)
+            for f in tr.frames(count)]
+
+
 def _decode(raw):
     from .ros.cdr import decode_tracked_array
     return decode_tracked_array(raw)
@@ -92,7 +101,6 @@ class _Timers:
 def profile_cycle(n: int = 200, cycles: int = 300, warm: int = 60, paths: bool = True, top: int = 20) -> dict:
     from rclpy.serialization import serialize_message
 
-    from .bench import _messages
     from .lanes import LaneMap
     from .models import load_model
     from .online import OnlineConfig, OnlinePredictor, limit_blas_threads
@@ -102,7 +110,7 @@ def profile_cycle(n: int = 200, cycles: int = 300, warm: int = 60, paths: bool =
     blas = limit_blas_threads(1)                     # as the node does
     lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
     model = load_model(default_model_path())
-    msgs = [serialize_message(m) for m in _messages(n, warm + 2 * cycles)]
+    msgs = [serialize_message(m) for m in synthetic_messages(n, warm + 2 * cycles)]
 
     def run(op, batch):
         for raw in batch:

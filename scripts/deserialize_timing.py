@@ -15,7 +15,7 @@ from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArra
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Header
 
-from driving_intention.bench import _messages
+from driving_intention.cycle_profile import synthetic_messages as _messages
 from driving_intention.lanes import LaneMap
 from driving_intention.measure import percentile
 from driving_intention.models import load_model

@@ -71,7 +71,7 @@ def test_fast_decoder_equals_rclpy(vs, frame, sec, nanosec):
 
 
 def test_fast_decoder_on_a_200_vehicle_message():
-    from driving_intention.bench import _messages
+    from driving_intention.cycle_profile import synthetic_messages as _messages
     for msg in _messages(200, 3):
         check(msg)
 

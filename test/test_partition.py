@@ -12,7 +12,7 @@ from driving_intention.paths import config_file, default_model_path
 
 
 def _frames(n_vehicles=60, count=70):
-    from driving_intention.bench import _messages
+    from driving_intention.cycle_profile import synthetic_messages as _messages
     from driving_intention.ros.convert import tracked_array_to_batch
     return [tracked_array_to_batch(m) for m in _messages(n_vehicles, count)]
 
@@ -62,7 +62,7 @@ def test_two_predictor_processes_answer_what_one_answers_over_dds(ros):
     from rclpy.serialization import serialize_message
     from ros_util import RELIABLE, Client, topics
 
-    from driving_intention.bench import _messages
+    from driving_intention.cycle_profile import synthetic_messages as _messages
     t = topics()
     outs = {k: f"{t['output_topic']}_{k.replace('/', 'of')}" for k in ("0/1", "0/2", "1/2")}
     procs = [Predictor({**t, "output_topic": o, "vehicle_partition": k, "input_qos": "reliable",

@@ -61,7 +61,7 @@ class _Writer:
 
 
 _CHUNKS: dict = {}                        # string -> its CDR bytes (length, bytes, NUL), padded to 4 or not
-_CHUNKS_MAX = 100_000
+_CHUNKS_MAX = 20_000                      # (a few MB at most; cleared when full)
 _SRI: dict = {}                           # (status, reason, intention, offset % 4) -> their bytes
 
 
