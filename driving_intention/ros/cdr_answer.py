@@ -61,7 +61,7 @@ class _Writer:
 
 
 _CHUNKS: dict = {}                        # string -> its CDR bytes (length, bytes, NUL), padded to 4 or not
-_CHUNKS_MAX = 20_000                      # (a few MB at most; cleared when full)
+_CHUNKS_MAX = 4096                        # (under 1 MB; cleared when full: ids come and go)
 _SRI: dict = {}                           # (status, reason, intention, offset % 4) -> their bytes
 
 
