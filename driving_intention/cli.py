@@ -47,6 +47,8 @@ def load_samples(data_dirs, feature_set: str, region=None, smooth_s: float = 0.5
     the latter a separate samples.AfterChangeSet that is never part of ``samples``. ``max_windows``:
     at most that many windows per folder (a uniform random subset, seeded by the folder's name; the
     after-change windows thinned by the same fraction) -- for large simulated corpora."""
+    import numpy as np
+
     from .datasets import load_folder
     from .features import RegionParams
     from .samples import AfterChangeSet, SampleSet, build_samples, build_samples_and_after_change
@@ -60,10 +62,13 @@ def load_samples(data_dirs, feature_set: str, region=None, smooth_s: float = 0.5
             acs.append(ac)
         else:
             s = build_samples(res.scenes, feature_set, region or RegionParams(), smooth_s, progress=progress)
+        simulated = res.kind in SIMULATED_KINDS
+        s.simulated = np.full(len(s), simulated)          # the windows' source (training: sim_weight, sim_hmm_share)
+        if after_change:
+            acs[-1].simulated = np.full(len(acs[-1]), simulated)
         n_all = len(s)
-        if max_windows is not None and n_all > max_windows and res.kind in SIMULATED_KINDS:
+        if max_windows is not None and n_all > max_windows and simulated:
             import zlib
-            import numpy as np
             rng = np.random.default_rng(zlib.crc32(Path(d).name.encode()))
             s = s.subset(np.sort(rng.choice(n_all, max_windows, replace=False)))
             if after_change:

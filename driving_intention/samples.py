@@ -64,6 +64,9 @@ class SampleSet:
     # lane-change sample the change it is labelled with does not count): the double changes of an
     # overtaking manoeuvre (evaluation.second_change_report). None where not known (ground-truth lists)
     since_change_s: np.ndarray | None = None
+    # per window: True when it comes from a simulated data folder (cli.load_samples marks every window by
+    # its folder's kind; training setting sim_weight / sim_hmm_share). None: not known, all count as real
+    simulated: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.y.size)
@@ -73,7 +76,8 @@ class SampleSet:
         return SampleSet(self.X[m], self.y[m], self.h[m], self.group[m], self.scene[m], self.vehicle[m],
                          self.t_end[m], self.lane_id[m], self.has_left[m], self.has_right[m],
                          self.feature_set, self.columns, dict(self.meta),
-                         None if self.since_change_s is None else self.since_change_s[m])
+                         None if self.since_change_s is None else self.since_change_s[m],
+                         None if self.simulated is None else self.simulated[m])
 
     def at_horizon(self, h: float) -> "SampleSet":
         """Lane-change samples of prediction time h plus all keep samples."""
@@ -95,9 +99,12 @@ class SampleSet:
         f = sets[0]
         cat = lambda name: np.concatenate([getattr(s, name) for s in sets])  # noqa: E731
         known = all(s.since_change_s is not None for s in sets)
+        # the source is kept when any part knows it (a part that does not counts as real)
+        sim = None if all(s.simulated is None for s in sets) else np.concatenate(
+            [np.zeros(len(s), dtype=bool) if s.simulated is None else np.asarray(s.simulated, dtype=bool) for s in sets])
         return SampleSet(cat("X"), cat("y"), cat("h"), cat("group"), cat("scene"), cat("vehicle"),
                          cat("t_end"), cat("lane_id"), cat("has_left"), cat("has_right"),
-                         f.feature_set, f.columns, dict(f.meta), cat("since_change_s") if known else None)
+                         f.feature_set, f.columns, dict(f.meta), cat("since_change_s") if known else None, sim)
 
 
 def fold_of(group: str, k: int) -> int:

@@ -6,6 +6,11 @@
 #   (a) the shared per-vehicle CSV set (5-fold CV; simulation only: all of it, it was never trained on),
 #   (b) the shared CommonRoad set (likewise),
 #   (c) simulated roads and seeds never used in training (corpus seed 200).
+# The "weighted" rows (default only): both (20,000 simulated windows), the simulated windows weighted by
+# source -- sim_weight in the decision's fit, sim_lc_weight their lane-change weight, sim_hmm_share the
+# share of them the HMMs train on (0: the HMMs on NGSIM only) -- names w<sim_weight x 100>[h<share x 100>|r]
+# [_lc<sim_lc_weight x 100>] (r: sim_hmm_share 0). Measured so far: (c) for all of them, (a) / (b) only for
+# those at or above the portable model on (c) at every h (or within 0.003): STEPS="default:w20r_lc30 ...".
 # Simulated data only ever enters training folds (cv --train-extra). JSON: docs/results/cross_domain/.
 # STEPS="..." runs a subset (names below); each step is skipped when its JSON exists (FRESH=1 redoes).
 set -euo pipefail
@@ -23,19 +28,33 @@ EVEN="--max-windows 6500"     # "even": about as many simulated windows as a CSV
 declare -A CFG=([default]="--config config/train/default.yaml"
                 [portable]="--config config/train/portable.yaml"
                 [relative]="--config config/train/default.yaml --set decision_context_relative=true")
+declare -A SRC=([w30]="--set sim_weight=0.3" [w10]="--set sim_weight=0.1"
+                [w30h30]="--set sim_weight=0.3 --set sim_hmm_share=0.3"
+                [w100r]="--set sim_hmm_share=0" [w30r]="--set sim_weight=0.3 --set sim_hmm_share=0"
+                [w5r]="--set sim_weight=0.05 --set sim_hmm_share=0"
+                [w30r_lc50]="--set sim_weight=0.3 --set sim_hmm_share=0 --set sim_lc_weight=0.5"
+                [w30r_lc30]="--set sim_weight=0.3 --set sim_hmm_share=0 --set sim_lc_weight=0.3"
+                [w20r_lc30]="--set sim_weight=0.2 --set sim_hmm_share=0 --set sim_lc_weight=0.3"
+                [w10r_lc50]="--set sim_weight=0.1 --set sim_hmm_share=0 --set sim_lc_weight=0.5"
+                [w10r_lc25]="--set sim_weight=0.1 --set sim_hmm_share=0 --set sim_lc_weight=0.25"
+                [w5r_lc50]="--set sim_weight=0.05 --set sim_hmm_share=0 --set sim_lc_weight=0.5")
+WEIGHTED="w30 w10 w30h30 w100r w30r w5r w30r_lc50 w30r_lc30 w20r_lc30 w10r_lc50 w10r_lc25 w5r_lc50"
 step() { [[ -z "${STEPS:-}" || " $STEPS " == *" $1 "* ]]; }
 need() { [[ -n "${FRESH:-}" || ! -s "$1" ]]; }
-for tr in ngsim sim both even; do
+for tr in ngsim sim both even $WEIGHTED; do
   for c in relative portable default; do
     model=$M/${c}_${tr}.npz
+    w="${SRC[$tr]:-}"                # the weighted rows: the default only
+    [[ -n "$w" && $c != default ]] && continue
     step "$c:$tr" || continue
     case $tr in
       ngsim) data="$N" ;;
       sim)   data="--data .cache/corpus_train $CAP" ;;
       both)  data="$N --data .cache/corpus_train $CAP" ;;
       even)  data="$N --data .cache/corpus_train $EVEN" ;;
+      *)     data="$N --data .cache/corpus_train $CAP" ;;
     esac
-    need "$model" && $DI train $data ${CFG[$c]} --out "$model"
+    need "$model" && $DI train $data ${CFG[$c]} $w --out "$model"
     # (c) unseen simulated roads
     need "$OUT/${c}_${tr}_on_sim_test.json" && $DI evaluate --model "$model" --data .cache/corpus_test \
       --json "$OUT/${c}_${tr}_on_sim_test.json"
@@ -47,6 +66,7 @@ for tr in ngsim sim both even; do
         both)  $DI cv --data $D/ngsim_us101_$set ${CFG[$c]} --train-extra .cache/corpus_train $CAP --json "$j" ;;
         even)  $DI cv --data $D/ngsim_us101_$set ${CFG[$c]} --train-extra .cache/corpus_train $EVEN --json "$j" ;;
         sim)   $DI evaluate --model "$model" --data $D/ngsim_us101_$set --json "$j" ;;
+        *)     $DI cv --data $D/ngsim_us101_$set ${CFG[$c]} $w --train-extra .cache/corpus_train $CAP --json "$j" ;;
       esac
     done
   done

@@ -17,8 +17,23 @@ from pathlib import Path
 
 CONFIGS = (("default", "default (decision reads v)"), ("portable", "portable (no v)"),
            ("relative", "relative (decision reads v - its window mean)"))
+
+
+def _weighted(keep: float, lc: float | None = None, hmm: str = "NGSIM only") -> str:
+    """Label of a row weighted by source (scripts/cross_domain.sh SRC; 20,000 simulated windows): the weight of
+    the simulated keep (and lane-change) windows in the decision's fit (real windows: 1) and what the HMMs see."""
+    w = f"x{keep:g}" if lc is None else f"keep x{keep:g} / lane change x{lc:g}"
+    return f"NGSIM + simulation, simulated {w} in the decision, HMMs: {hmm}"
+
+
 TRAINING = (("ngsim", "NGSIM"), ("sim", "simulation"), ("both", "NGSIM + simulation"),
-            ("even", "NGSIM + simulation, 6,500 simulated windows"))
+            ("even", "NGSIM + simulation, 6,500 simulated windows"),
+            ("w30", _weighted(0.3, hmm="all windows")), ("w10", _weighted(0.1, hmm="all windows")),
+            ("w30h30", _weighted(0.3, hmm="NGSIM + 30 % of the simulated")),
+            ("w100r", _weighted(1)), ("w30r", _weighted(0.3)), ("w5r", _weighted(0.05)),
+            ("w30r_lc50", _weighted(0.3, 0.15)), ("w30r_lc30", _weighted(0.3, 0.09)),
+            ("w20r_lc30", _weighted(0.2, 0.06)), ("w10r_lc50", _weighted(0.1, 0.05)),
+            ("w10r_lc25", _weighted(0.1, 0.025)), ("w5r_lc50", _weighted(0.05, 0.025)))
 TESTS = (("vehicles", "(a) shared per-vehicle CSV set"), ("commonroad", "(b) shared CommonRoad set"),
          ("sim_test", "(c) unseen simulated roads (6 roads, corpus seed 200)"))
 

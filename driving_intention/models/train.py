@@ -29,6 +29,11 @@ Settings file (config/train/*.yaml), all keys optional::
     decision_C: 1.0               # logistic: inverse L2 strength, or auto (grouped inner CV)
     lc_weight: per_horizon        # logistic: weight of a lane-change window (per_horizon = 1/7)
     after_change_keep: false      # also train on the after-change windows (EVALUATION.md) as keep
+    sim_weight: 1.0               # logistic: factor on the weight of every window from a simulated data
+                                  # folder (SampleSet.simulated) in the decision's fit (regression and MLPs)
+    sim_lc_weight: null           # logistic: lc_weight of the simulated lane-change windows (null = lc_weight)
+    sim_hmm_share: 1.0            # share of the simulated windows of each HMM component the HMMs train on
+                                  # (a seeded random subset; 0 = real windows only; hmmlearn has no weights)
     seed: 0
     n_jobs: 2                     # processes fitting the three HMMs
     smooth_s: 0.5                 # state smoothing of the windows (windows.py)
@@ -84,6 +89,9 @@ class TrainSettings:
     decision_C: object = 1.0
     lc_weight: object = "per_horizon"
     after_change_keep: bool = False
+    sim_weight: float = 1.0
+    sim_lc_weight: object = None
+    sim_hmm_share: float = 1.0
     seed: int = 0
     n_jobs: int = 2
     smooth_s: float = 0.5
@@ -151,6 +159,15 @@ class TrainSettings:
         need(self.lc_weight == "per_horizon" or (isinstance(self.lc_weight, (int, float))
                                                 and not isinstance(self.lc_weight, bool) and self.lc_weight > 0),
              "lc_weight must be per_horizon or a positive number")
+        need(isinstance(self.sim_weight, (int, float)) and not isinstance(self.sim_weight, bool) and self.sim_weight > 0,
+             f"sim_weight must be a positive number, got {self.sim_weight!r}")
+        need(self.sim_weight == 1.0 or self.decision == "logistic", "sim_weight needs decision: logistic")
+        need(self.sim_lc_weight is None or self.sim_lc_weight == "per_horizon"
+             or (isinstance(self.sim_lc_weight, (int, float)) and not isinstance(self.sim_lc_weight, bool)
+                 and self.sim_lc_weight > 0), "sim_lc_weight must be null, per_horizon or a positive number")
+        need(self.sim_lc_weight is None or self.decision == "logistic", "sim_lc_weight needs decision: logistic")
+        need(isinstance(self.sim_hmm_share, (int, float)) and not isinstance(self.sim_hmm_share, bool)
+             and 0 <= self.sim_hmm_share <= 1, f"sim_hmm_share must be a number in 0..1, got {self.sim_hmm_share!r}")
         need(isinstance(self.seed, int), "seed must be an integer")
         cols = feature_columns(self.feature_set)
         if self.columns is not None:
@@ -215,8 +232,12 @@ def components(samples: SampleSet, s: TrainSettings) -> list[tuple[int, list | N
     out = []
     bands = [sorted(round(float(h), 1) for h in b) for b in s.bands]
     hs = np.round(samples.h, 1)
+    # the windows the HMMs will see: a simulated one counts sim_hmm_share (train draws that share of them)
+    seen = np.ones(len(samples))
+    if s.sim_hmm_share < 1.0 and samples.simulated is not None:
+        seen = np.where(samples.simulated, float(s.sim_hmm_share), 1.0)
     for c in (0, 1):
-        count = lambda b: int(np.sum((samples.y == c) & np.isin(hs, b)))  # noqa: E731
+        count = lambda b: float(np.sum(seen[(samples.y == c) & np.isin(hs, b)]))  # noqa: E731
         merged: list[list[float]] = []
         pending: list[float] = []
         for b in bands:
@@ -270,6 +291,12 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
     n_h = len(HORIZONS_S)
     w_lc = 1.0 / n_h if s.lc_weight == "per_horizon" else float(s.lc_weight)
     weight = np.where(samples.y == KEEP, 1.0, w_lc)
+    w_lc_sim = w_lc if s.sim_lc_weight is None else 1.0 / n_h if s.sim_lc_weight == "per_horizon" \
+        else float(s.sim_lc_weight)
+    if samples.simulated is not None and (s.sim_weight != 1.0 or s.sim_lc_weight is not None):
+        # simulated windows: their own lane-change weight, and all of them count sim_weight times
+        sim = np.asarray(samples.simulated, dtype=bool)
+        weight = np.where(sim, np.where(samples.y == KEEP, 1.0, w_lc_sim) * float(s.sim_weight), weight)
     # fit on standardised evidence (conditioning; C means the same for every model), then fold the
     # scaling into W and b so that the runtime applies W f + b to the raw evidence
     mu = f.mean(axis=0)
@@ -280,7 +307,9 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
     if C == "auto":
         C, scores = choose_C(fz, samples, weight)
         model.meta.setdefault("decision_fit", {})["C_scores"] = scores
-    model.meta.setdefault("decision_fit", {}).update({"C": float(C), "lc_weight": float(w_lc)})
+    model.meta.setdefault("decision_fit", {}).update({"C": float(C), "lc_weight": float(w_lc),
+                                                      "sim_weight": float(s.sim_weight),
+                                                      "sim_lc_weight": float(w_lc_sim)})
     lr = LogisticRegression(C=C, max_iter=5000).fit(fz, samples.y, sample_weight=weight)
     Ws = np.zeros((3, f.shape[1]))
     bs = np.full(3, -30.0)
@@ -386,12 +415,18 @@ def train(samples: SampleSet, settings: TrainSettings, progress: bool = False, d
     ci = s.column_index()
     X = samples.X[:, :, ci]
     rng = np.random.default_rng(s.seed)
+    sim = samples.simulated if samples.simulated is not None else np.zeros(len(samples), dtype=bool)
+    sim_rng = np.random.default_rng([s.seed, 17])          # its own stream: sim_hmm_share 1 draws nothing
     comps = components(samples, s)
     per_comp = []
     for c, band in comps:
         idx = np.flatnonzero(samples.y == c)
         if band is not None:
             idx = idx[np.isin(np.round(samples.h[idx], 1), np.round(band, 1))]
+        if s.sim_hmm_share < 1.0 and sim[idx].any():       # only this share of the simulated windows
+            si = idx[sim[idx]]
+            keep_sim = np.sort(sim_rng.choice(si, int(round(s.sim_hmm_share * si.size)), replace=False))
+            idx = np.sort(np.concatenate([idx[~sim[idx]], keep_sim]))
         if c == KEEP and idx.size > s.keep_max:
             idx = np.sort(rng.choice(idx, s.keep_max, replace=False))
         if idx.size < 2:
@@ -444,6 +479,10 @@ def train(samples: SampleSet, settings: TrainSettings, progress: bool = False, d
             "windows": {LABELS[c]: int(sum(idx.size for (cc, _), idx in zip(comps, per_comp) if cc == c))
                         for c in range(3)},
             "windows_available": {LABELS[c]: int(np.sum(samples.y == c)) for c in range(3)},
+            **({"windows_simulated": {"hmm": {LABELS[c]: int(sum(int(sim[idx].sum()) for (cc, _), idx in
+                                                                zip(comps, per_comp) if cc == c)) for c in range(3)},
+                                      "available": {LABELS[c]: int(np.sum(sim & (samples.y == c))) for c in range(3)}}}
+               if sim.any() else {}),
             "groups": int(len(set(samples.group.tolist()))),
             "em_iterations": [r["n_iter_run"] for r in results],
             "converged": [r["converged"] for r in results],
