@@ -325,27 +325,42 @@ class PathPredictor:
         # the paths of each vehicle, most probable first: row r of vehicle i is intention order[i, r]
         key = np.where(has, np.where(np.isnan(p), 0.0, p), -1.0)
         order = np.argsort(-key, axis=1, kind="stable")
-        # zeros: the 3 spare slots and the poses' z, qx, qy stay 0
-        ranked = np.zeros((N, 3, 3 + 7 * K))
         if not ok.any() or K == 0:
+            ranked = np.zeros((N, 3, 3 + 7 * K))
             ranked[:, :, 3 + 6::7] = 1.0
             return PathSet(None, order, count, p, st.step_s, ranked)
+        tc = None if ttlc is None else np.asarray(ttlc, float)
+        if ok.all():
+            ranked = self._rows(lane, x, y, heading, speed, tc, tgt, order, moved)
+        else:                              # only the vehicles with paths are computed; the others' rows blank
+            V = np.flatnonzero(ok)
+            ranked = np.zeros((N, 3, 3 + 7 * K))
+            ranked[:, :, 3 + 6::7] = 1.0
+            ranked[V] = self._rows(lane[V], x[V], y[V], heading[V], speed[V], None if tc is None else tc[V],
+                                   tgt[V], order[V], moved[V])
+        return PathSet(None, order, count, p, st.step_s, ranked)
+
+    def _rows(self, lane, x, y, heading, speed, ttlc, tgt, order, moved) -> np.ndarray:
+        """The ranked path blocks (N, 3, 3 + 7 K) of vehicles that all get paths (`predict`)."""
+        st = self.settings
+        N, K = len(lane), st.k
+        # zeros: the 3 spare slots and the poses' z, qx, qy stay 0
+        ranked = np.zeros((N, 3, 3 + 7 * K))
         # every (vehicle, rank) row is computed (a row without a path follows the vehicle's own lane, or
         # lane 0, and is blanked at the end): (N, 3, K) arrays, no gathering and scattering of rows
         tr = tgt[np.arange(N)[:, None], order]
         hr = tr >= 0
         keep = order == KEEP                                                              # (N, 3)
         r = np.where(hr, tr, np.maximum(lane, 0)[:, None]).reshape(-1)
-        z0 = np.repeat(np.where(ok, x + 1j * y, 0.0), 3)
+        z0 = np.repeat(x + 1j * y, 3)
         s0, e0, th = self.routes.project_z(r, z0)
         s0, e0, th = s0.reshape(N, 3), e0.reshape(N, 3), th.reshape(N, 3)
-        rel = np.exp(1j * (np.where(ok, heading, 0.0)[:, None] - th))  # the heading relative to the lane
-        v = np.where(ok, np.maximum(speed, 0.0), 0.0)[:, None]
+        rel = np.exp(1j * (heading[:, None] - th))                     # the heading relative to the lane
+        v = np.maximum(speed, 0.0)[:, None]
         if ttlc is None:
             tt = np.full(N, st.default_ttlc_s)
         else:
-            tc = np.asarray(ttlc, float)
-            tt = np.where(np.isfinite(tc), np.maximum(tc, 0.0), st.default_ttlc_s)
+            tt = np.where(np.isfinite(ttlc), np.maximum(ttlc, 0.0), st.default_ttlc_s)
         D = np.where(keep, st.keep_settle_s, np.maximum(tt + st.lc_half_s, st.step_s)[:, None])
         # where the lateral motion ends: a change keeps the vehicle's offset from its lane's centre line
         # (vehicles do not drive on a map's centre lines; a change moves them by the lane spacing)
@@ -394,4 +409,4 @@ class PathPredictor:
         if blank.any():
             out[blank] = 0.0
             out[blank, :, 6] = 1.0
-        return PathSet(None, order, count, p, st.step_s, ranked)
+        return ranked
