@@ -179,8 +179,10 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     # paths cost); message_build = no paths, answer built as messages and serialized by rclpy (the
     # answer path before ros/cdr_answer.py); portable = the same HMMs and evidence without v, MLP members
     # and context (what the decision costs); previous = the cycle before the resampled windows of issue 16
-    # (legacy/exact_hit_online.py), message_build output; no_monitor = the default model without its
-    # recorded input ranges (what the input monitor costs, issue 17), no paths
+    # (legacy/exact_hit_online.py), message_build output - it shares the scorer, decision and features
+    # with the node, so it is a baseline of the window bookkeeping only; a whole earlier cycle is
+    # scripts/bench_against.sh REV; no_monitor = the default model without its recorded input ranges
+    # (what the input monitor costs, issue 17), no paths
     variants = {
         "default": (d, OnlinePredictor, OnlineConfig(paths=True), written),
         "no_paths": (d, OnlinePredictor, OnlineConfig(paths=False), written),
