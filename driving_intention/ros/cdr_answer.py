@@ -45,14 +45,10 @@ class _Writer:
         self.n += len(b)
 
     def string(self, s: str) -> None:
-        b = s.encode("utf-8")
-        if b"\x00" in b:                      # a C string: rclpy ends it at the first NUL too
-            b = b[:b.index(b"\x00")]
+        b = _chunk(s, False)
         self.align(4)
-        self.parts.append(_U32.pack(len(b) + 1))
         self.parts.append(b)
-        self.parts.append(b"\x00")
-        self.n += 5 + len(b)
+        self.n += len(b)
 
     def u32(self, v: int) -> None:
         self.align(4)
@@ -96,36 +92,23 @@ class _Tails:
     """Every vehicle's last fields -- time_to_lane_change_s, the path count and its PredictedPaths --
     written for all vehicles at once with numpy (the path predictor leaves 24 bytes free before each
     path's poses for this, and lays a vehicle's paths out in the message's order); the per-vehicle loop
-    only slices them. A path block's
-    padding depends on where it starts modulo 8: from an 8-aligned start (A) the 20 bytes of intention,
+    of `_entries` only slices them. A path block's padding depends on where it starts modulo 8: from an 8-aligned start (A) the 20 bytes of intention,
     pad, probability, time_step and pose count are followed by 4 bytes of padding, from a start at 4
     modulo 8 (B) by none; the poses (56 bytes each) keep every later path 8-aligned (A)."""
 
     def __init__(self, paths, pprob, ttlc):
         N, k = len(paths.order), paths.k
-        count = np.asarray(paths.count, np.int64)
         self.la = 24 + 56 * k
-        if paths.ranked is not None:           # the path predictor's layout: vehicle i's paths in a row
-            u8 = paths.ranked.view(np.uint8)   # (N, 3, 24 + 56 k): the A block of every (vehicle, rank)
-            self._heads(u8, paths.order, pprob[np.arange(N)[:, None], paths.order], paths, k)
-            self.a = memoryview(u8.reshape(-1))
-            self.a_at = range(0, 3 * self.la * N, 3 * self.la)
-        else:                                  # a PathSet made elsewhere: lay its poses out the same way
-            blocks = np.zeros((N, 3, 3 + 7 * k))
-            blocks[:, :, 3:] = paths.poses.reshape(N, 3, 7 * k)
-            u8 = blocks.view(np.uint8)
-            self._heads(u8, np.broadcast_to(np.arange(3), (N, 3)), pprob, paths, k)
-            vi = np.repeat(np.arange(N), count)
-            first = np.r_[0, np.cumsum(count)[:-1]]
-            ci = paths.order[vi, np.arange(len(vi)) - first[vi]]
-            # every path's A block, vehicle by vehicle, most probable first (memoryview: slices do not copy)
-            self.a = memoryview(np.ascontiguousarray(u8[vi, ci]).reshape(-1))
-            self.a_at = (first * self.la).tolist()
-        self.count = count.tolist()
-        heads = np.zeros((N, 8), np.uint8)
-        heads[:, :4] = np.ascontiguousarray(ttlc, dtype="<f4").view(np.uint8).reshape(N, 4)
-        heads[:, 4:8] = count.astype("<u4").view(np.uint8).reshape(N, 4)
-        self.heads = memoryview(heads.reshape(-1))
+        ranked = paths.ranked
+        if ranked is None:                     # a PathSet made elsewhere: lay its poses out the same way
+            ranked = np.zeros((N, 3, 3 + 7 * k))
+            ranked[:, :, 3:] = paths.poses[np.arange(N)[:, None], paths.order].reshape(N, 3, 7 * k)
+        u8 = ranked.view(np.uint8)             # (N, 3, 24 + 56 k): the A block of every (vehicle, rank)
+        self._heads(u8, paths.order, pprob[np.arange(N)[:, None], paths.order], paths, k)
+        self.a = memoryview(u8.reshape(-1))    # slices of it do not copy
+        self.a_at = range(0, 3 * self.la * N, 3 * self.la)
+        self.count = np.asarray(paths.count, np.int64).tolist()
+        self.heads = _tail_heads(ttlc, paths.count)
 
     @staticmethod
     def _heads(u8, intention, prob, paths, k) -> None:
@@ -136,19 +119,15 @@ class _Tails:
         head[:, :, 0] = intention
         head[:, :, 4:8] = np.ascontiguousarray(prob, dtype="<f4").view(np.uint8).reshape(N, 3, 4)
 
-    def append(self, parts: list, i: int, n: int) -> int:
-        """Append vehicle i's tail for a start at offset n (4-aligned); returns its length."""
-        parts.append(self.heads[8 * i:8 * i + 8])
-        c = self.count[i]
-        if not c:
-            return 8
-        a0, la = self.a_at[i], self.la
-        if n % 8 == 0:
-            parts.append(self.a[a0:a0 + c * la])
-            return 8 + c * la
-        parts.append(self.a[a0:a0 + 20])       # the first path starts at 4 modulo 8: no padding before
-        parts.append(self.a[a0 + 24:a0 + c * la])   # its poses (a B block), the others as they are
-        return 8 + c * la - 4
+
+def _tail_heads(ttlc, count) -> memoryview:
+    """Every vehicle's time_to_lane_change_s (float32) and path count (uint32): 8 bytes each."""
+    N = len(ttlc)
+    heads = np.zeros((N, 8), np.uint8)
+    heads[:, :4] = np.ascontiguousarray(ttlc, dtype="<f4").view(np.uint8).reshape(N, 4)
+    if count is not None:
+        heads[:, 4:8] = np.asarray(count, "<u4").view(np.uint8).reshape(N, 4)
+    return memoryview(heads.reshape(-1))
 
 
 def _entries(parts: list, n: int, ans, keep: list, prob, ll, end: bytes, ttlc, paths, pprob) -> None:
@@ -167,11 +146,8 @@ def _entries(parts: list, n: int, ans, keep: list, prob, ll, end: bytes, ttlc, p
     mb = memoryview(np.ascontiguousarray(np.delete(mid, np.s_[12:16], axis=1)).reshape(-1))  # 4 mod 8
     if paths is not None and paths.k:
         tails = _Tails(paths, pprob, ttlc)
-    else:
-        heads = np.zeros((N, 8), np.uint8)
-        heads[:, :4] = np.ascontiguousarray(ttlc, dtype="<f4").view(np.uint8).reshape(N, 4)
-        if paths is not None:                  # paths without poses: each path is 20 bytes, written below
-            heads[:, 4:8] = np.asarray(paths.count, "<u4").view(np.uint8).reshape(N, 4)
+    else:                                      # no paths, or paths without poses (20 bytes each, below)
+        heads = _tail_heads(ttlc, None if paths is None else paths.count)
         tails = None
     status, intention = ans.status.tolist(), ans.intention.tolist()
     reason, lane_id, ids = ans.reason, ans.lane_id, ans.ids
@@ -203,7 +179,7 @@ def _entries(parts: list, n: int, ans, keep: list, prob, ll, end: bytes, ttlc, p
         c = chunks.get((lane_id[i], True)) or chunk(str(lane_id[i]), True)
         append(c)
         n += len(c)
-        if tails is not None:                  # _Tails.append, inlined
+        if tails is not None:                  # the tail: its 8-byte head, then the paths' blocks
             append(t_heads[8 * i:8 * i + 8])
             k = t_count[i]
             if k:
@@ -218,7 +194,7 @@ def _entries(parts: list, n: int, ans, keep: list, prob, ll, end: bytes, ttlc, p
             else:
                 n += 8
             continue
-        append(bytes(heads[i]))
+        append(heads[8 * i:8 * i + 8])
         n += 8
         if paths is not None:
             for c in paths.which(i):           # no poses: intention, padding, probability, time_step, 0
@@ -246,10 +222,6 @@ def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pad
     with np.errstate(over="ignore", invalid="ignore"):
         prob = ans.prob.astype(np.float32)
     ll = np.ascontiguousarray(ans.loglik, dtype="<f8")
-    status = ans.status.tolist()
-    intention = ans.intention.tolist()
-    obs = ans.steps_observed.tolist()
-    interp = ans.steps_interpolated.tolist()
     ttlc = getattr(ans, "ttlc", None)
     with np.errstate(over="ignore", invalid="ignore"):
         ttlc = np.full(len(ans.ids), np.nan, dtype=np.float32) if ttlc is None else ttlc.astype(np.float32)
@@ -258,10 +230,15 @@ def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pad
         with np.errstate(over="ignore"):
             pprob = paths.prob.astype(np.float32)
     parts = w.parts
-    pack_steps, pack_u32 = _STEPS.pack, _U32.pack
     if pads is None:                           # the node's path: the same bytes, fewer Python steps per vehicle
         _entries(parts, w.n, ans, keep, prob, ll, end, ttlc, paths, pprob if paths is not None else None)
         return b"".join(parts)
+    # the reference writer, field by field (its padding places go to ``pads``)
+    pack_steps, pack_u32 = _STEPS.pack, _U32.pack
+    status = ans.status.tolist()
+    intention = ans.intention.tolist()
+    obs = ans.steps_observed.tolist()
+    interp = ans.steps_interpolated.tolist()
     for i in keep:
         w.string(ans.ids[i])
         parts.append(bytes((status[i],)))
