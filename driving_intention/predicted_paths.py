@@ -118,9 +118,6 @@ class PathSet:
     def pose_bytes(self, i: int, c: int) -> bytes:
         return self.poses[i, c].tobytes()
 
-    def xy(self, i: int, c: int) -> np.ndarray:
-        return self.poses[i, c, :, :2]
-
 
 class Routes:
     """Every lane's route (centre line, then its successors', extended straight both ways), concatenated
@@ -325,19 +322,16 @@ class PathPredictor:
         # the paths of each vehicle, most probable first: row r of vehicle i is intention order[i, r]
         key = np.where(has, np.where(np.isnan(p), 0.0, p), -1.0)
         order = np.argsort(-key, axis=1, kind="stable")
-        if not ok.any() or K == 0:
-            ranked = np.zeros((N, 3, 3 + 7 * K))
-            ranked[:, :, 3 + 6::7] = 1.0
-            return PathSet(None, order, count, p, st.step_s, ranked)
         tc = None if ttlc is None else np.asarray(ttlc, float)
-        if ok.all():
+        if K and ok.all():
             ranked = self._rows(lane, x, y, heading, speed, tc, tgt, order, moved)
         else:                              # only the vehicles with paths are computed; the others' rows blank
-            V = np.flatnonzero(ok)
             ranked = np.zeros((N, 3, 3 + 7 * K))
             ranked[:, :, 3 + 6::7] = 1.0
-            ranked[V] = self._rows(lane[V], x[V], y[V], heading[V], speed[V], None if tc is None else tc[V],
-                                   tgt[V], order[V], moved[V])
+            V = np.flatnonzero(ok)
+            if K and V.size:
+                ranked[V] = self._rows(lane[V], x[V], y[V], heading[V], speed[V], None if tc is None else tc[V],
+                                       tgt[V], order[V], moved[V])
         return PathSet(None, order, count, p, st.step_s, ranked)
 
     def _rows(self, lane, x, y, heading, speed, ttlc, tgt, order, moved) -> np.ndarray:
