@@ -28,6 +28,7 @@ from . import decision as dec
 from .model import Z_CLIP, IntentionModel
 
 LOG_2PI = np.log(2 * np.pi)
+UNDERFLOW = 1e-250     # a scaled recursion's scale below this: the row is redone in log space
 RESCALE_EVERY = 3      # suffix likelihoods: the backward variables are rescaled every this many steps
 BLOCK_MAX_Q = 4        # suffix likelihoods: block-diagonal products up to this many states, batched beyond
 
@@ -136,13 +137,13 @@ class Scorer:
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             alpha = pi[:, None, :] * b[0]
             sc = alpha @ ones
-            small = sc[..., 0].min(axis=0) < 1e-250                             # near underflow: redone
+            small = sc[..., 0].min(axis=0) < UNDERFLOW                         # near underflow: redone
             alpha = alpha / sc
             logs = np.log(sc[..., 0])
             for t in range(1, T):
                 alpha = (alpha @ A) * b[t]
                 sc = alpha @ ones
-                small |= sc[..., 0].min(axis=0) < 1e-250
+                small |= sc[..., 0].min(axis=0) < UNDERFLOW
                 alpha = alpha / sc
                 logs += np.log(sc[..., 0])
         ll = (logs + m.sum(axis=0)).T                                           # (N, C)
@@ -254,14 +255,14 @@ class Scorer:
                 if t in starts:
                     pi = self._start_after(t).reshape(C * Q)
                     lik = (v * pi) @ sm
-                    small |= lik.min(axis=1) < 1e-250
+                    small |= lik.min(axis=1) < UNDERFLOW
                     out[:, :, starts[t]] = np.log(lik) + m[:, t] + logC
                 if t > first:
                     u = v @ bd
                     logC += m[:, t]
                     if (T - t) % RESCALE_EVERY == 0:     # rescaled every few steps; a row whose scale came
                         sc = u @ sm                      # near underflow is redone in log space (NaN here)
-                        small |= sc.min(axis=1) < 1e-250
+                        small |= sc.min(axis=1) < UNDERFLOW
                         u /= np.repeat(sc, Q, axis=1)
                         logC += np.log(sc)
         out[small] = np.nan
@@ -289,12 +290,12 @@ class Scorer:
                 if t in starts:
                     pi = self._start_after(t)                                   # (C, Q)
                     lik = ((v * pi[:, None, :]) @ ones)[..., 0]
-                    small |= lik.min(axis=0) < 1e-250
+                    small |= lik.min(axis=0) < UNDERFLOW
                     out[starts[t]] = np.log(lik) + m[t] + logC
                 if t > 0 and t > min(starts):
                     u = v @ At
                     sc = u @ ones
-                    small |= sc[..., 0].min(axis=0) < 1e-250
+                    small |= sc[..., 0].min(axis=0) < UNDERFLOW
                     u = u / sc
                     logC = logC + np.log(sc[..., 0]) + m[t]
         out[:, :, small] = np.nan                                               # redone in log space
@@ -319,7 +320,8 @@ class Scorer:
                 ok &= np.asarray(present, bool)
         ks = dec.suffix_steps(self.model, T)
         lls = self.suffix_loglik(logb, ok, ks, finite=True)
-        cll = dec.class_loglik(self.model, lls[:, :, ks.index(T)] if T in ks else self.forward(logb, ok))
+        whole = lls[:, :, ks.index(T)] if T in ks else self.forward(logb, ok)
+        cll = dec.class_loglik(self.model, whole)
         good = np.all(np.isfinite(lls), axis=(1, 2))
         ctx = dec.context_features(self.model, rows, ok) if dec.context_columns(self.model) else None
         prob = np.full((N, 3), np.nan)
@@ -329,7 +331,6 @@ class Scorer:
             prob[good] = dec.decide(self.model, lls[good], hl, hr, None if ctx is None else ctx[good])
         cll[~good] = np.nan
         if extra is not None:
-            whole = lls[:, :, ks.index(T)] if T in ks else self.forward(logb, ok)
             extra["ttlc"] = dec.time_to_change(self.model, self.horizons, whole, prob)
         return cll, prob, ok.sum(axis=1)
 

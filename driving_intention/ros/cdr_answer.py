@@ -92,9 +92,10 @@ class _Tails:
     """Every vehicle's last fields -- time_to_lane_change_s, the path count and its PredictedPaths --
     written for all vehicles at once with numpy (the path predictor leaves 24 bytes free before each
     path's poses for this, and lays a vehicle's paths out in the message's order); the per-vehicle loop
-    of `_entries` only slices them. A path block's padding depends on where it starts modulo 8: from an 8-aligned start (A) the 20 bytes of intention,
-    pad, probability, time_step and pose count are followed by 4 bytes of padding, from a start at 4
-    modulo 8 (B) by none; the poses (56 bytes each) keep every later path 8-aligned (A)."""
+    of `_entries` only slices them. A path block's padding depends on where it starts modulo 8: from an
+    8-aligned start (A) the 20 bytes of intention, pad, probability, time_step and pose count are
+    followed by 4 bytes of padding, from a start at 4 modulo 8 (B) by none; the poses (56 bytes each)
+    keep every later path 8-aligned (A)."""
 
     def __init__(self, paths, pprob, ttlc):
         N, k = len(paths.order), paths.k
