@@ -34,11 +34,15 @@ class Client:
         else:
             self.pub = self.node.create_publisher(TrackedVehicleArray, t["input_topic"], RELIABLE)
 
-    def wait_matched(self, timeout=20.0):
+    def wait_matched(self, timeout=20.0, settle=0.0):
+        """Until the predictor's input subscription and its output publisher are seen; then spin ``settle``
+        seconds more: the output publisher matches our subscription too (on a loaded machine after its
+        first answer otherwise)."""
         deadline = time.time() + timeout
         while time.time() < deadline:
             rclpy.spin_once(self.node, timeout_sec=0.05)
             if self.pub.get_subscription_count() > 0 and self.node.count_publishers(self.answers_topic()) > 0:
+                self.spin(settle)
                 return
         raise TimeoutError("predictor did not match the test client")
 

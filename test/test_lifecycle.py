@@ -79,8 +79,7 @@ def test_lifecycle_transitions_over_dds(ros):
 
         assert transition(c.node, target, Transition.TRANSITION_ACTIVATE)
         assert state(c.node, target) == ACTIVE
-        c.wait_matched()
-        c.spin(0.3)                # the output publisher matches our subscription too
+        c.wait_matched(settle=0.3)
         stamps = np.round(np.arange(0, 5.01, 0.1), 1)
         send(c, stamps)
         ans = c.wait_answers(len(stamps))
@@ -96,8 +95,7 @@ def test_lifecycle_transitions_over_dds(ros):
         assert "windows kept" in proc.log()
 
         assert transition(c.node, target, Transition.TRANSITION_ACTIVATE)
-        c.wait_matched()
-        c.spin(0.3)                # the output publisher matches our subscription too
+        c.wait_matched(settle=0.3)
         send(c, [5.6])
         ans = c.wait_answers(len(stamps) + 1)
         assert by_id(ans[-1])["A"].status == 0                      # the window was kept: predicted at once
@@ -109,8 +107,7 @@ def test_lifecycle_transitions_over_dds(ros):
 
         assert transition(c.node, target, Transition.TRANSITION_CONFIGURE)
         assert transition(c.node, target, Transition.TRANSITION_ACTIVATE)
-        c.wait_matched()
-        c.spin(0.3)                # the output publisher matches our subscription too
+        c.wait_matched(settle=0.3)
         send(c, [5.7])
         ans = c.wait_answers(len(stamps) + 2)
         a = by_id(ans[-1])["A"]

@@ -44,8 +44,7 @@ def test_ros2_param_set_over_dds(ros):
     try:
         proc.start()
         proc.wait_for("predictor ready")
-        c.wait_matched()
-        c.spin(0.3)                # the output publisher matches our subscription too
+        c.wait_matched(settle=0.3)
         stamps = [round(0.1 * i, 1) for i in range(51)]
         for s in stamps:
             c.publish(frame(s), spin=0.004)

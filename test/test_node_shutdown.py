@@ -110,8 +110,7 @@ def test_the_events_executor_answers_every_message(ros):
     try:
         p.start()
         p.wait_for("predictor ready")
-        c.wait_matched()
-        c.spin(0.3)                # the output publisher matches our subscription too
+        c.wait_matched(settle=0.3)
         n = 50
         for k in range(n):
             c.publish(make_tracked_array(4e6 + 0.1 * k, "map", ["a", "b"], np.array([10.0, 40.0]) + 1.5 * k,
