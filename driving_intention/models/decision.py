@@ -26,6 +26,14 @@ as in the paper, simply that HMM's log-likelihood). Then, by ``IntentionModel.de
     of the column (the decision reads how the speed changes over the window, not its level, which
     differs between roads). Then D = (C - n_keep) x len(suffix_steps) + len(context_columns) x context_steps.
 
+    Optional *range* of the context (``context_range`` = [a, b], the quantiles it was taken at; arrays
+    ``decision.ctx_lo`` / ``ctx_hi``, one value per context column): the decision reads its context only
+    in a window whose every context value lies within [ctx_lo, ctx_hi] (the a .. b quantiles of its
+    training values); any other window is decided by the *fallback*, a logistic regression over the
+    evidence alone (arrays ``decision.fb_W`` (3, D_evidence), ``decision.fb_b`` (3,)). The speed level
+    read on one road's speeds is not extrapolated to another road's: the model falls back to what
+    holds on every road (README: issue 17).
+
     Optional *MLP members* (``mlp_members`` = n > 0): n small neural networks (one hidden layer of
     ReLU units, softmax output; arrays ``decision.mlp_in_mean`` / ``mlp_in_scale`` (D,) that
     standardise the features, ``mlp_W1`` (n, H, D), ``mlp_b1`` (n, H), ``mlp_W2`` (n, 3, H),
@@ -66,6 +74,7 @@ def validate_decision(model) -> None:
                 or not all(isinstance(k, int) and not isinstance(k, bool) and 1 <= k <= T_MAX for k in ks)):
             raise ModelError(f"decision.suffix_steps must be a non-empty list of step counts, got {ks!r}")
         _validate_context(model)
+        _validate_range(model)
         D = n_features(model)
         _validate_mlp(model, D)
         W = model.decision_arrays.get("W")
@@ -119,6 +128,36 @@ def _validate_context(model) -> None:
         model.decision_arrays[name] = a
     if np.any(model.decision_arrays["ctx_scale"] <= 0):
         raise ModelError("decision.ctx_scale must be positive")
+
+
+RANGE_ARRAYS = ("ctx_lo", "ctx_hi", "fb_W", "fb_b")
+
+
+def _validate_range(model) -> None:
+    d, arrays = model.decision, model.decision_arrays
+    q = d.get("context_range")
+    if q is None:
+        extra = [k for k in RANGE_ARRAYS if k in arrays]
+        if extra:
+            raise ModelError(f"decision arrays {extra} given without decision.context_range")
+        return
+    if not (isinstance(q, list) and len(q) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                        for x in q) and 0 <= q[0] < q[1] <= 1):
+        raise ModelError(f"decision.context_range must be two quantiles [a, b], 0 <= a < b <= 1, got {q!r}")
+    nc = len(d.get("context_columns", []))
+    if nc == 0:
+        raise ModelError("decision.context_range needs decision.context_columns")
+    n_ev = int(evidence_components(model).size * len(d["suffix_steps"]))
+    want = {"ctx_lo": (nc,), "ctx_hi": (nc,), "fb_W": (N_CLASSES, n_ev), "fb_b": (N_CLASSES,)}
+    for k in RANGE_ARRAYS:
+        if k not in arrays:
+            raise ModelError(f"a decision with a context range needs the array decision.{k}")
+        a = np.asarray(arrays[k], dtype=np.float64)
+        if a.shape != want[k] or not np.all(np.isfinite(a)):
+            raise ModelError(f"decision.{k} must be finite with shape {want[k]}, got {a.shape}")
+        arrays[k] = a
+    if np.any(arrays["ctx_lo"] > arrays["ctx_hi"]):
+        raise ModelError("decision.ctx_lo must not exceed decision.ctx_hi")
 
 
 MLP_ARRAYS = ("mlp_in_mean", "mlp_in_scale", "mlp_W1", "mlp_b1", "mlp_W2", "mlp_b2")
@@ -298,10 +337,13 @@ def features(model, ll_suffix: np.ndarray, context: np.ndarray | None = None) ->
 
 
 def decide(model, ll_suffix: np.ndarray, has_left: np.ndarray | None = None,
-           has_right: np.ndarray | None = None, context: np.ndarray | None = None) -> np.ndarray:
+           has_right: np.ndarray | None = None, context: np.ndarray | None = None,
+           info: dict | None = None) -> np.ndarray:
     """Probabilities (N, 3) in (left, right, keep) order from suffix log-likelihoods (N, C, nk).
 
     For ``bayes`` the last suffix is the whole window (nk = 1). Rows sum to 1 for finite input.
+    ``info`` (a dict) receives ``context_read`` (N,) bool: the windows decided with the context (False:
+    by the fallback), or None when the decision has no context range.
     """
     ll_suffix = np.asarray(ll_suffix, dtype=np.float64)
     mask = model.decision.get("topology_mask", False) and has_left is not None and has_right is not None
@@ -312,17 +354,50 @@ def decide(model, ll_suffix: np.ndarray, has_left: np.ndarray | None = None,
         add[~np.asarray(has_left, bool), 0] = -np.inf
         add[~np.asarray(has_right, bool), 1] = -np.inf
 
+    if model.decision["type"] == "bayes":
+        z = class_loglik(model, ll_suffix[:, :, -1]) + model.log_prior[None, :]
+        return np.exp(log_softmax(z if add is None else z + add))
+    f = features(model, ll_suffix, context)
+    inside = context_inside(model, f)
+    if info is not None:
+        info["context_read"] = inside
+    if inside is None or inside.all():
+        return _regression_and_members(model, f, add)
+    # windows outside the context's training range: the fallback, on the evidence alone
+    A = model.decision_arrays
+    p = np.empty((f.shape[0], N_CLASSES))
+    if inside.any():
+        p[inside] = _regression_and_members(model, f[inside], None if add is None else add[inside])
+    out = ~inside
+    z = f[out, :A["fb_W"].shape[1]] @ A["fb_W"].T + A["fb_b"]
+    p[out] = softmax(z if add is None else z + add[out])
+    return p
+
+
+def _regression_and_members(model, f: np.ndarray, add: np.ndarray | None) -> np.ndarray:
     def masked(z):
         return z if add is None else z + add
 
-    if model.decision["type"] == "bayes":
-        z = class_loglik(model, ll_suffix[:, :, -1]) + model.log_prior[None, :]
-        return np.exp(log_softmax(masked(z)))
-    f = features(model, ll_suffix, context)
     p = softmax(masked(f @ model.decision_arrays["W"].T + model.decision_arrays["b"][None, :]))
     if mlp_members(model):
         p = 0.5 * (p + softmax(masked(mlp_logits(model, f))).mean(axis=0))
     return p
+
+
+def context_inside(model, f: np.ndarray) -> np.ndarray | None:
+    """(N,) True for the windows whose decision features f (N, D) hold context values all within the
+    context's training range (``decision.ctx_lo`` .. ``ctx_hi``); None: the decision has no range (it reads
+    its context in every window). Compared in the standardised, clipped units of the features: the same
+    monotone operations on the bounds as on the values, so the comparison is that of the raw values."""
+    d = model.decision
+    if d.get("context_range") is None:
+        return None
+    A = model.decision_arrays
+    nc, k = len(d["context_columns"]), int(d["context_steps"])
+    lo = np.clip((A["ctx_lo"] - A["ctx_mean"]) / A["ctx_scale"], -CTX_CLIP, CTX_CLIP)
+    hi = np.clip((A["ctx_hi"] - A["ctx_mean"]) / A["ctx_scale"], -CTX_CLIP, CTX_CLIP)
+    z = f[:, f.shape[1] - nc * k:].reshape(f.shape[0], k, nc)
+    return np.all((z >= lo) & (z <= hi), axis=(1, 2))
 
 
 # ---------------------------------------------------------------------- time to the lane change

@@ -308,7 +308,9 @@ class Scorer:
         ``rows`` (N, T, F_all): the windows' feature rows, needed when the decision reads context
         columns (``decision.context_columns``). Rows without a usable step in the whole window (or
         in a suffix the decision reads) are NaN. ``extra`` (a dict) receives ``ttlc`` (N,): the
-        expected time to the line crossing (decision.time_to_change). ``finite``: the caller vouches that
+        expected time to the line crossing (decision.time_to_change), and ``context_read`` (N,) bool:
+        the rows the decision read its context for (False: decided by its fallback, or not decided), or
+        None for a decision without a context range. ``finite``: the caller vouches that
         every ``present`` step has finite emissions (the node's windows: not checked again).
         """
         N, T = logb.shape[:2]
@@ -325,13 +327,20 @@ class Scorer:
         good = np.all(np.isfinite(lls), axis=(1, 2))
         ctx = dec.context_features(self.model, rows, ok) if dec.context_columns(self.model) else None
         prob = np.full((N, 3), np.nan)
+        info: dict = {}
         if good.any():
             hl = None if has_left is None else np.asarray(has_left, bool)[good]
             hr = None if has_right is None else np.asarray(has_right, bool)[good]
-            prob[good] = dec.decide(self.model, lls[good], hl, hr, None if ctx is None else ctx[good])
+            prob[good] = dec.decide(self.model, lls[good], hl, hr, None if ctx is None else ctx[good], info=info)
         cll[~good] = np.nan
         if extra is not None:
             extra["ttlc"] = dec.time_to_change(self.model, self.horizons, whole, prob)
+            read = None
+            if self.model.decision.get("context_range") is not None:
+                read = np.zeros(N, dtype=bool)
+                if info.get("context_read") is not None:
+                    read[good] = info["context_read"]
+            extra["context_read"] = read
         return cll, prob, ok.sum(axis=1)
 
     # ------------------------------------------------------------------ all together

@@ -23,6 +23,12 @@ Settings file (config/train/*.yaml), all keys optional::
     suffix_steps: [9, 3, 1]       # logistic: window suffixes whose log-likelihoods it reads
     decision_context: []          # logistic: feature columns it also reads directly, every step
     decision_context_relative: false  # ... relative to their window mean (the profile, not the level)
+    decision_context_range: null  # logistic with context: two quantiles [a, b] (e.g. [0, 0.995]); the decision
+                                  # reads its context only for windows whose every context value lies within the
+                                  # a .. b quantiles of its training values; other windows get the *fallback*: a
+                                  # logistic regression over the HMM evidence alone, trained on all windows
+    decision_context_real: false  # the context part (regression + MLPs) trains on real windows only; the
+                                  # simulated ones train the fallback (needs decision_context_range)
     decision_mlp: 0               # logistic: MLP members averaged with the regression (0 = none)
     decision_mlp_hidden: 64       # ... hidden ReLU units of each
     decision_mlp_alpha: 0.1       # ... their L2 penalty
@@ -83,6 +89,8 @@ class TrainSettings:
     suffix_steps: list = field(default_factory=lambda: [9, 3, 1])
     decision_context: list = field(default_factory=list)
     decision_context_relative: bool = False
+    decision_context_range: object = None
+    decision_context_real: bool = False
     decision_mlp: int = 0
     decision_mlp_hidden: int = 64
     decision_mlp_alpha: float = 0.1
@@ -179,6 +187,15 @@ class TrainSettings:
              f"decision_context must be a list of distinct columns of {self.feature_set} ({', '.join(cols)})")
         need(not self.decision_context or self.decision == "logistic", "decision_context needs decision: logistic")
         need(isinstance(self.decision_context_relative, bool), "decision_context_relative must be true or false")
+        q = self.decision_context_range
+        need(q is None or (isinstance(q, list) and len(q) == 2
+                           and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in q)
+                           and 0 <= q[0] < q[1] <= 1),
+             f"decision_context_range must be null or two quantiles [a, b], 0 <= a < b <= 1, got {q!r}")
+        need(q is None or self.decision_context, "decision_context_range needs decision_context")
+        need(isinstance(self.decision_context_real, bool), "decision_context_real must be true or false")
+        need(not self.decision_context_real or q is not None,
+             "decision_context_real needs decision_context_range (the simulated windows train the fallback)")
         for k, lo, hi in (("decision_mlp", 0, 16), ("decision_mlp_hidden", 1, 1024)):
             v = getattr(self, k)
             need(isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, f"{k} must be an integer in {lo}..{hi}, got {v!r}")
@@ -255,9 +272,8 @@ def components(samples: SampleSet, s: TrainSettings) -> list[tuple[int, list | N
 
 
 def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSettings) -> None:
-    """Fit the logistic decision on the suffix log-likelihoods of all training windows."""
-    from sklearn.linear_model import LogisticRegression
-
+    """Fit the logistic decision on the suffix log-likelihoods of all training windows (with
+    ``decision_context_range``: the context part on its windows, the fallback on all of them)."""
     from . import decision as dec
     from .scorer import Scorer
 
@@ -266,6 +282,13 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
     model.decision = {"type": "logistic", "topology_mask": bool(s.topology_mask),
                       "suffix_steps": [int(k) for k in s.suffix_steps]}
     model.decision_arrays = {}
+    gated = s.decision_context_range is not None
+    # the windows the context part trains on: all, or (decision_context_real) the real ones
+    head = None
+    if gated and s.decision_context_real and samples.simulated is not None and np.any(samples.simulated):
+        head = ~np.asarray(samples.simulated, dtype=bool)
+        if not head.any():
+            raise ModelError("decision_context_real: no real training windows")
     if s.decision_context:
         names = feature_columns(s.feature_set)
         cols = [names.index(c) for c in s.decision_context]
@@ -273,12 +296,18 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
                                "context_steps": int(T)})
         if s.decision_context_relative:
             model.decision["context_relative"] = True
-        ok = np.all(np.isfinite(X[:, :, cols]), axis=2)
-        vals = dec.context_values(model.decision, X, ok)[ok]
+        Xh = X if head is None else X[head]
+        ok = np.all(np.isfinite(Xh[:, :, cols]), axis=2)
+        vals = dec.context_values(model.decision, Xh, ok)[ok]
         if vals.shape[0] < 2:
             raise ModelError("no finite training values of the decision's context columns")
         sd = vals.std(axis=0)
         model.decision_arrays = {"ctx_mean": vals.mean(axis=0), "ctx_scale": np.where(sd > 1e-6, sd, 1.0)}
+        if gated:
+            qa, qb = (float(x) for x in s.decision_context_range)
+            model.decision["context_range"] = [qa, qb]
+            model.decision_arrays.update({"ctx_lo": np.quantile(vals, qa, axis=0),
+                                          "ctx_hi": np.quantile(vals, qb, axis=0)})
     sc = Scorer(model)
     feats = []
     for a in range(0, N, 4096):
@@ -297,19 +326,41 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
         # simulated windows: their own lane-change weight, and all of them count sim_weight times
         sim = np.asarray(samples.simulated, dtype=bool)
         weight = np.where(sim, np.where(samples.y == KEEP, 1.0, w_lc_sim) * float(s.sim_weight), weight)
-    # fit on standardised evidence (conditioning; C means the same for every model), then fold the
-    # scaling into W and b so that the runtime applies W f + b to the raw evidence
+    fit = model.meta.setdefault("decision_fit", {})
+    fit.update({"lc_weight": float(w_lc), "sim_weight": float(s.sim_weight), "sim_lc_weight": float(w_lc_sim)})
+    if gated:
+        # the fallback first, on every window: the evidence alone (the context columns come last in f)
+        n_ev = f.shape[1] - len(model.decision.get("context_columns", [])) * int(model.decision["context_steps"])
+        fb_W, fb_b, fb_C, fb_scores = _fit_regression(f[:, :n_ev], samples, weight, s.decision_C)
+        model.decision_arrays.update({"fb_W": fb_W, "fb_b": fb_b})
+        fit["fallback"] = {"C": fb_C, **({"C_scores": fb_scores} if fb_scores else {}), "windows": int(N)}
+        if head is not None:
+            f, samples, weight = f[head], samples.subset(head), weight[head]
+        fit["context_windows"] = int(len(samples))
+    W, b, C, scores, (mu, sd, fz) = _fit_regression(f, samples, weight, s.decision_C, keep_z=True)
+    if scores:
+        fit["C_scores"] = scores
+    fit["C"] = C
+    model.decision_arrays.update({"W": W, "b": b})
+    if s.decision_mlp:
+        fit_mlp_members(model, fz, mu, sd, samples.y, weight, s)
+    model.validate()
+
+
+def _fit_regression(f: np.ndarray, samples: SampleSet, weight: np.ndarray, C, keep_z: bool = False):
+    """Multinomial logistic regression of the windows' labels on the features f (N, D), C given or
+    chosen (auto). Fitted on standardised features (conditioning; C means the same for every model),
+    the scaling folded into W and b so that the runtime applies W f + b to the raw features.
+    Returns W (3, D), b (3,), C, the inner-CV scores of C (auto) or None (+ (mu, sd, fz) with keep_z)."""
+    from sklearn.linear_model import LogisticRegression
+
     mu = f.mean(axis=0)
     sd = f.std(axis=0)
     sd = np.where(sd > 1e-9, sd, 1.0)
     fz = (f - mu) / sd
-    C = s.decision_C
+    scores = None
     if C == "auto":
         C, scores = choose_C(fz, samples, weight)
-        model.meta.setdefault("decision_fit", {})["C_scores"] = scores
-    model.meta.setdefault("decision_fit", {}).update({"C": float(C), "lc_weight": float(w_lc),
-                                                      "sim_weight": float(s.sim_weight),
-                                                      "sim_lc_weight": float(w_lc_sim)})
     lr = LogisticRegression(C=C, max_iter=5000).fit(fz, samples.y, sample_weight=weight)
     Ws = np.zeros((3, f.shape[1]))
     bs = np.full(3, -30.0)
@@ -317,10 +368,8 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
     bs[lr.classes_] = lr.intercept_ if len(lr.classes_) > 2 else np.r_[-lr.intercept_, lr.intercept_]
     W = Ws / sd[None, :]
     b = bs - W @ mu
-    model.decision_arrays.update({"W": W, "b": b})
-    if s.decision_mlp:
-        fit_mlp_members(model, fz, mu, sd, samples.y, weight, s)
-    model.validate()
+    out = (W, b, float(C), scores)
+    return out + ((mu, sd, fz),) if keep_z else out
 
 
 def fit_mlp_members(model: IntentionModel, fz, mu, sd, y, weight, s: TrainSettings) -> list:
