@@ -8,7 +8,6 @@ OUT ?= out
 .PHONY: setup demo test clean default-model portable-model
 
 # The bundled models (config/models/default.npz, portable.npz): trained on all shared data.
-DEFAULT_CONFIG ?= config/train/default.yaml
 PORTABLE_CONFIG ?= config/train/portable.yaml
 
 setup:
@@ -23,9 +22,9 @@ test: setup
 clean:
 	rm -rf build install log $(OUT) .pytest_cache
 
+# the default: both NGSIM sets + a simulated corpus of 12 varied roads (built once into .cache/, ~2 min)
 default-model: setup
-	.venv/bin/driving-intention train --data $(DATA)/ngsim_us101_vehicles --data $(DATA)/ngsim_us101_commonroad \
-		--config $(DEFAULT_CONFIG) --out config/models/default.npz
+	.venv/bin/driving-intention train-default --data-root $(DATA) --out config/models/default.npz
 
 portable-model: setup
 	.venv/bin/driving-intention train --data $(DATA)/ngsim_us101_vehicles --data $(DATA)/ngsim_us101_commonroad \

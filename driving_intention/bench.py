@@ -15,7 +15,7 @@ Each benchmark prints its figures and they all go into one JSON (with the machin
 ``e2e``         the installed node in its own process over DDS on loopback: a publisher at 10 Hz
                 with 200 vehicles, a subscriber; latency from publish to receipt of the answer.
 ``memory``      the node's RSS before traffic and with 200 vehicles tracked, and per vehicle.
-``training``    wall time to train the default model on all shared data.
+``training``    wall time to train the default model on all its data (`train-default`: NGSIM + the corpus).
 ``replay``      offline evaluation and live replay speed as multiples of real time.
 ``scale``       the node's cycle against the number of vehicles, 10 ... 2,000, with and without paths.
 ``partition``   throughput of 1 predictor and of 2 (vehicle_partition 0/2, 1/2) on one feed of 2,000
@@ -319,23 +319,16 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
 
 # ---------------------------------------------------------------------- training and replay
 def bench_training(quick: bool) -> float | None:
-    from .cli import load_samples
-    from .models.train import TrainSettings, train
-    from .paths import config_file
+    """Wall time of `train-default` (default_model.py): the simulated corpus (built, or found in the cache),
+    the windows of both NGSIM sets and 20,000 of the corpus's, the HMMs and the decision."""
+    from .default_model import train_default
     if not (DATA / "ngsim_us101_vehicles").is_dir():
         print("training: no shared data; skipped")
         return None
-    s = TrainSettings.load(config_file("train/default.yaml"))
-    sets = [DATA / "ngsim_us101_vehicles", DATA / "ngsim_us101_commonroad"]
-    t0 = time.time()
-    samples, _ = load_samples([d for d in sets if d.is_dir()], s.feature_set, s.region_params(), s.smooth_s,
-                              progress=False)
-    t1 = time.time()
-    train(samples, s)
-    t2 = time.time()
-    print(f"training default model on all shared data: {t2 - t0:.1f} s ({t1 - t0:.1f} s windows, "
-          f"{t2 - t1:.1f} s HMMs + decision)", flush=True)
-    return round(t2 - t0, 2)
+    _, t = train_default(DATA, progress=False)
+    print(f"training default model on all its data ({t['windows']} windows): {t['total_s']:.1f} s (corpus "
+          f"{t['corpus_s']:.1f} s, windows {t['windows_s']:.1f} s, HMMs + decision {t['train_s']:.1f} s)", flush=True)
+    return t["total_s"]
 
 
 def bench_replay(quick: bool, tmp: Path) -> dict:

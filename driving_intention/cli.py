@@ -270,6 +270,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="at most N windows per simulated --data folder (a uniform random subset; real data is never thinned)")
     t.set_defaults(func=cmd_train)
 
+    td = sub.add_parser("train-default", help="train the bundled default model: the shared NGSIM sets (+ your "
+                        "own road's folders) and a simulated corpus of varied roads (built once, cached)")
+    td.add_argument("--data-root", type=Path, default=Path("../shared/data"),
+                    help="where the shared NGSIM sets are (default ../shared/data)")
+    td.add_argument("--data", action="append", default=[], type=Path,
+                    help="a dataset folder of your own road, trained on as real data (repeatable)")
+    td.add_argument("--corpus", type=Path, default=Path(".cache/corpus_train"), help="simulated corpus folder (cache)")
+    td.add_argument("--out", type=Path, default=None, help="model file (default: config/models/default.npz)")
+    td.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting of config/train/default.yaml")
+    td.add_argument("--jobs", type=int, default=2, help="processes for the corpus and the HMMs")
+    td.set_defaults(func=_delegate("driving_intention.default_model", "cmd_train_default"))
+
     e = sub.add_parser("evaluate", help="evaluate a model on every sample of a dataset folder")
     e.add_argument("--model", type=Path, default=None, help="model file (default: the bundled model)")
     e.add_argument("--data", action="append", required=True, type=Path)
@@ -387,9 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--minutes", type=float, default=3.0)
     dm.add_argument("--seed", type=int, default=1)
     dm.add_argument("--model", type=Path, default=None,
-                    help="model file (default: the bundled portable model, config/models/portable.npz)")
-    from .paths import portable_model_path
-    dm.set_defaults(func=_delegate("driving_intention.demo", "cmd_demo"), default_model=portable_model_path)
+                    help="model file (default: the bundled default model, config/models/default.npz)")
+    dm.set_defaults(func=_delegate("driving_intention.demo", "cmd_demo"))
 
     be = sub.add_parser("bench", help="performance benchmarks (scoring, node cycle, DDS, training, replay, memory)")
     be.add_argument("--json", required=True, type=Path)
@@ -416,8 +427,7 @@ def main(argv=None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     if getattr(a, "model", "unset") is None:
         from .paths import default_model_path
-        # a command may name its own bundled model (the demo: the portable one, README)
-        a.model = getattr(a, "default_model", default_model_path)()
+        a.model = default_model_path()
     try:
         return a.func(a)
     except KeyboardInterrupt:

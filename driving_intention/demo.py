@@ -3,9 +3,9 @@
 1. simulate a few minutes of highway traffic with Eclipse SUMO (simulate.py; no external data);
 2. write it as a self-contained rosbag2 (ros/bag.py);
 3. replay the bag through the installed ``predictor`` node over DDS on loopback (ros/replay.py),
-   with the bundled *portable* model (config/models/portable.npz: the default predictor without the
-   speed v, whose NGSIM levels do not carry over to SUMO's free-flowing traffic; README), and
-   score every answer with EVALUATION.md;
+   with the bundled default model (config/models/default.npz, what ``ros2 run driving_intention
+   predictor`` loads: where SUMO's free-flowing speeds lie above the NGSIM speeds it read v on, its
+   fallback without v decides; README), and score every answer with EVALUATION.md;
 4. print a summary (vehicles, lane changes, messages, predictions, scores per prediction time, and the
    windows just after a lane change: how often the node calls a change back) and write plots: scores
    vs prediction time, confusion matrices, reliability diagram, the probabilities the node published
@@ -28,7 +28,7 @@ def _say(text: str) -> None:
 def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | None = None) -> int:
     from .datasets.rosbag import NS
     from .evaluation import format_beside, format_table, plot_after_change, plot_report, write_json
-    from .paths import portable_model_path
+    from .paths import default_model_path
     from .ros.bag import write_bag
     from .ros.replay import replay_bag
     from .samples import LEFT, label_series
@@ -37,7 +37,7 @@ def run_demo(out: Path, minutes: float = 3.0, seed: int = 1, model_path: Path | 
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    model_path = Path(model_path) if model_path else portable_model_path()
+    model_path = Path(model_path) if model_path else default_model_path()
     t0 = time.time()
     _say(f"1/3 simulating {minutes:g} min of highway traffic with SUMO (seed {seed}) ...")
     sim = out / "sim"

@@ -34,10 +34,14 @@ def test_the_default_reads_the_speed_and_records_where_it_was_trained():
     m = load_model(default_model_path())
     r = InputRanges.from_model(m)
     assert r is not None and "v" in r.names and {"theta", "d1", "d2", "vlat"} <= set(r.names)
-    assert {d["name"] for d in r.data} == {"ngsim_us101_vehicles", "ngsim_us101_commonroad"}
+    # the real sets and the simulated corpus of varied roads (driving-intention train-default)
+    assert {d["name"] for d in r.data} == {"ngsim_us101_vehicles", "ngsim_us101_commonroad", "corpus_train"}
     v = r.names.index("v")
-    assert 0 <= r.p_lo[v] < r.p_hi[v] < 30           # congested US-101: well below motorway speeds
+    assert 0 <= r.p_lo[v] < 25 < r.p_hi[v] < 45      # the corpus covers motorway speeds
     assert "ngsim_us101_vehicles" in r.describe()
+    # ... but the decision reads v only on the real sets' speeds (congested US-101): a fallback elsewhere
+    assert m.decision["context_names"] == ["v"] and m.decision["context_range"] == [0.0, 0.995]
+    assert 0 <= m.decision_arrays["ctx_lo"][0] < m.decision_arrays["ctx_hi"][0] < 25
 
 
 def test_outside_uses_the_margin_and_ignores_missing_values():
@@ -106,9 +110,12 @@ def _lane_map():
     return LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))     # 5 straight lanes, x -50 ... 700 m
 
 
-@pytest.mark.parametrize("speed,expect", [(12.0, False), (36.0, True)])
+@pytest.mark.parametrize("speed,expect", [(12.0, False), (25.0, False), (50.0, True)])
 def test_predictor_feeds_the_monitor_with_the_answered_vehicles(speed, expect):
-    """The default model on traffic at US-101's speeds: nothing to say; at 36 m/s: v is above the range."""
+    """The default model on traffic at US-101's speeds: nothing to say, v read by the decision; at 25 m/s
+    (within the simulated training roads, above the real ones): nothing to say, every answer decided by
+    the fallback without v; at 50 m/s (180 km/h, faster than every road it was trained on): v is above
+    the range."""
     model = load_model(default_model_path())
     pred = OnlinePredictor(model, _lane_map(), OnlineConfig())
     ids = [f"v{i}" for i in range(8)]
@@ -124,16 +131,19 @@ def test_predictor_feeds_the_monitor_with_the_answered_vehicles(speed, expect):
         assert sh["v"] == 1.0 and [(a.column, a.side) for a in alerts] == [("v", "above")]
     else:
         assert sh["any"] < 0.2 and alerts == []
+    n = pred.counters["predictions"]
+    assert n > 50
+    assert pred.counters["decided_without_context"] == (0 if speed < model.decision_arrays["ctx_hi"][0] else n)
 
 
 def test_fit_check_tells_a_road_that_fits_from_one_that_does_not(tmp_path):
     """fit-check feeds a dataset through the node's core: a road at US-101's speeds fits the default; the
-    same road at 35 m/s has v above the training range for (nearly) every answer; the portable model,
+    same road at 50 m/s has v above the training range for (nearly) every answer; the portable model,
     which does not read v, fits both."""
     from driving_intention.fit_check import fit_check, format_fit
     from test_samples import CENTRE, scene, track
     slow = scene(*[track(f"a{i}", 0, 12, lambda t, i=i: CENTRE[i % 3], speed=10.0) for i in range(6)])
-    fast = scene(*[track(f"a{i}", 0, 12, lambda t, i=i: CENTRE[i % 3], speed=35.0) for i in range(6)])
+    fast = scene(*[track(f"a{i}", 0, 12, lambda t, i=i: CENTRE[i % 3], speed=50.0) for i in range(6)])
     for tr, off in zip(slow.tracks + fast.tracks, list(range(6)) * 2):
         tr.x = tr.x + 40.0 * off                    # apart along the road
     default = load_model(default_model_path())

@@ -278,17 +278,17 @@ def test_readme_parameter_table_is_the_declared_parameters():
         assert rows[name] == (json.dumps(default), "read-only" if name in READ_ONLY else "live", desc), name
 
 
-@pytest.mark.parametrize("speed,expect", [(12.0, False), (36.0, True)])
+@pytest.mark.parametrize("speed,expect", [(12.0, False), (50.0, True)])
 def test_diagnostics_and_a_warning_when_the_input_leaves_the_training_ranges(ros, speed, expect):
-    """The default model (trained on congested US-101) on traffic at 36 m/s: the diagnostics report the
-    share of answers with v above its training range, level WARN, and one warning names v; at 12 m/s
-    nothing is out of range."""
+    """The default model (trained on US-101 and simulated roads up to motorway speeds) on traffic at
+    50 m/s: the diagnostics report the share of answers with v above its training range, level WARN,
+    and one warning names v; at 12 m/s nothing is out of range."""
     from driving_intention.ros.convert import make_tracked_array
     t = topics()
     vehicles = {f"v{i}": (0, 14, 25.0 * i, 2 + i % 3, speed) for i in range(8)}
     with Predictor({**t, "input_qos": "reliable", "ood_window_s": 5.0}) as node:
         node.wait_ready()
-        assert "model inputs: trained on ngsim_us101_vehicles, ngsim_us101_commonroad" in node.log()
+        assert "model inputs: trained on ngsim_us101_vehicles, ngsim_us101_commonroad, corpus_train" in node.log()
         c = Client(t)
         c.wait_matched()
         stamps = np.round(np.arange(0, 14.01, 0.1), 1)
@@ -301,6 +301,8 @@ def test_diagnostics_and_a_warning_when_the_input_leaves_the_training_ranges(ros
         level = level if isinstance(level, int) else ord(level)      # a byte field
         assert int(last["inputs_outside_training_answers"]) >= 50
         share_v = float(last["outside_training: v"])
+        # the answers the decision gave without v (its fallback): all of them at 50 m/s, none at 12
+        assert int(last["decided_without: v"]) == (int(last["predictions"]) if expect else 0)
         if expect:
             assert share_v == 1.0 and float(last["inputs_outside_training_share"]) == 1.0
             assert level == 1 and "v above" in c.diags[-1].status[0].message

@@ -1,6 +1,7 @@
-# The bundled default predictor (make default-model): HMMs per intention and band of prediction
-# times, read through a calibrated decision (logistic regression + MLP members) that also reads the
-# speed v. See docs/quality.md.
+# The bundled default predictor (make default-model = driving-intention train-default: the shared NGSIM
+# sets + a simulated corpus of varied roads): HMMs per intention and band of prediction times, read
+# through a calibrated decision (logistic regression + MLP members) that also reads the speed v where
+# the real training data covered it, and a fallback without v elsewhere. See docs/quality.md.
 name: default
 kind: continuous
 feature_set: target.v2          # v, theta, d1, d2 + lateral speed vlat
@@ -18,7 +19,11 @@ suffix_steps: [9, 3, 1]         # evidence of the whole window, its last 1.5 s a
 decision_C: auto                # chosen by grouped inner cross-validation
 decision_context: [v]           # the decision also reads the speed at every step: the level of v is
                                 # most of what is known 2-3 s ahead on NGSIM, but it is road-specific
-                                # (README; config/train/portable.yaml leaves it out)
+decision_context_range: [0, 0.995]  # ... so it reads v only from the slowest real training speed up to
+                                # their 99.5th percentile; a window with a speed outside (another road's
+                                # traffic) is decided by the fallback on the HMM evidence alone (README)
+decision_context_real: true     # the v-reading part learns from real windows only, the fallback from all
+sim_hmm_share: 0                # the HMMs learn from real windows only (simulated: the fallback's)
 decision_mlp: 3                 # + three small MLPs on the same features, averaged with the regression
 decision_mlp_hidden: 64
 decision_mlp_alpha: 0.1

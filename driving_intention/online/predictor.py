@@ -574,6 +574,7 @@ class OnlinePredictor:
         ll = np.full((N, 3), np.nan)
         prob = np.full((N, 3), np.nan)
         ttlc = np.full(N, np.nan)
+        read = None                                    # the decision read its context (v) for these
         if score.any():
             every = bool(score.all())                  # (then no copies of the windows' arrays)
             sel = slice(None) if every else score
@@ -585,6 +586,9 @@ class OnlinePredictor:
             ll[sel], prob[sel], _ = self.scorer.decide_logb(logb_w[sel], present[sel], hl[sel], hr[sel],
                                                             rows=rows_s, extra=ex, finite=True)
             ttlc[sel] = ex["ttlc"]
+            if ex.get("context_read") is not None:
+                read = np.zeros(N, dtype=bool)
+                read[sel] = ex["context_read"]
         if self._prior_weight is not None:
             prob = prob * self._prior_weight[None, :]
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -608,6 +612,8 @@ class OnlinePredictor:
                 reason[j] = f"{n_cov[j]} of {W} window steps covered (min_covered_steps = {cfg.min_covered_steps})"
         lane_ids = self._lane_names[lane].tolist()                 # lane -1: the last entry, ""
         self.counters["predictions"] += int(good.sum())
+        if read is not None:            # a decision with a context range: answers decided by its fallback
+            self.counters["decided_without_context"] += int((good & ~read).sum())
         self.counters["not_ready"] += int((status == STATUS_INSUFFICIENT_HISTORY).sum())
         self.counters["off_map"] += int((status == STATUS_OFF_MAP).sum())
         nan = np.full(N, np.nan)

@@ -480,6 +480,10 @@ class PredictorShell:
             "late_observations": pr.counters["late_observations"], "skipped_cycles": pr.counters["skipped_cycles"],
         }
         values["wrong_type_publishers"] = len(self._bad_types_now)
+        if self.model.decision.get("context_range") is not None:
+            # answers decided without the speed (the decision's fallback): their speed left the real training range
+            values["decided_without: " + ", ".join(self.model.decision.get("context_names", []))] = \
+                pr.counters["decided_without_context"]
         for r, n in sorted(pr.rejections.items()):
             values[f"rejected: {r}"] = n
         alerts = self._input_ranges(values)
