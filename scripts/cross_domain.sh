@@ -12,6 +12,12 @@
 # [_lc<sim_lc_weight x 100>] (r: sim_hmm_share 0). Measured so far: (c) for all of them, (a) / (b) only for
 # those at or above the portable model on (c) at every h (or within 0.003): STEPS="default:w20r_lc30 ...".
 # Simulated data only ever enters training folds (cv --train-extra). JSON: docs/results/cross_domain/.
+# "gated" (config/train/default.yaml, the bundled default since issue 17; gated:both is `train-default`): the
+# decision reads v only from the slowest real training speed to the 99.5th percentile (decision_context_range),
+# its v-reading part trained on NGSIM only (decision_context_real) as the HMMs (sim_hmm_share 0), every other
+# window decided by a fallback on the HMM evidence alone, trained on NGSIM + simulation. Rows g05r / g02r: the
+# range from the 0.5th / 0.2nd percentile (also at the low end) to the 99.5th / 99.8th; g05r_w30: the
+# simulated windows at x0.3 in the fallback.
 # STEPS="..." runs a subset (names below); each step is skipped when its JSON exists (FRESH=1 redoes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -25,9 +31,13 @@ $DI corpus --out .cache/corpus_test --roads 6 --minutes 4 --seed 200 --jobs 2
 N="--data $D/ngsim_us101_vehicles --data $D/ngsim_us101_commonroad"
 CAP="--max-windows 20000"     # windows of the simulated corpus used in training (a uniform random subset)
 EVEN="--max-windows 6500"     # "even": about as many simulated windows as a CSV training fold holds real ones
-declare -A CFG=([default]="--config config/train/default.yaml"
+# "default": the default until issue 17 (the decision reads v everywhere, HMMs on all windows);
+# "gated": config/train/default.yaml as it is now (v read only within the real training speeds, below)
+OLD="--set decision_context_range=null --set decision_context_real=false --set sim_hmm_share=1"
+declare -A CFG=([default]="--config config/train/default.yaml $OLD"
+                [gated]="--config config/train/default.yaml"
                 [portable]="--config config/train/portable.yaml"
-                [relative]="--config config/train/default.yaml --set decision_context_relative=true")
+                [relative]="--config config/train/default.yaml $OLD --set decision_context_relative=true")
 declare -A SRC=([w30]="--set sim_weight=0.3" [w10]="--set sim_weight=0.1"
                 [w30h30]="--set sim_weight=0.3 --set sim_hmm_share=0.3"
                 [w100r]="--set sim_hmm_share=0" [w30r]="--set sim_weight=0.3 --set sim_hmm_share=0"
@@ -37,15 +47,19 @@ declare -A SRC=([w30]="--set sim_weight=0.3" [w10]="--set sim_weight=0.1"
                 [w20r_lc30]="--set sim_weight=0.2 --set sim_hmm_share=0 --set sim_lc_weight=0.3"
                 [w10r_lc50]="--set sim_weight=0.1 --set sim_hmm_share=0 --set sim_lc_weight=0.5"
                 [w10r_lc25]="--set sim_weight=0.1 --set sim_hmm_share=0 --set sim_lc_weight=0.25"
-                [w5r_lc50]="--set sim_weight=0.05 --set sim_hmm_share=0 --set sim_lc_weight=0.5")
-WEIGHTED="w30 w10 w30h30 w100r w30r w5r w30r_lc50 w30r_lc30 w20r_lc30 w10r_lc50 w10r_lc25 w5r_lc50"
+                [w5r_lc50]="--set sim_weight=0.05 --set sim_hmm_share=0 --set sim_lc_weight=0.5"
+                [g05r]="--set decision_context_range=[0.005,0.995] --set decision_context_real=true --set sim_hmm_share=0"
+                [g02r]="--set decision_context_range=[0.002,0.998] --set decision_context_real=true --set sim_hmm_share=0"
+                [g05r_w30]="--set decision_context_range=[0,0.995] --set decision_context_real=true --set sim_hmm_share=0 --set sim_weight=0.3")
+WEIGHTED="w30 w10 w30h30 w100r w30r w5r w30r_lc50 w30r_lc30 w20r_lc30 w10r_lc50 w10r_lc25 w5r_lc50 g05r g02r g05r_w30"
 step() { [[ -z "${STEPS:-}" || " $STEPS " == *" $1 "* ]]; }
 need() { [[ -n "${FRESH:-}" || ! -s "$1" ]]; }
 for tr in ngsim sim both even $WEIGHTED; do
-  for c in relative portable default; do
+  for c in relative portable default gated; do
     model=$M/${c}_${tr}.npz
     w="${SRC[$tr]:-}"                # the weighted rows: the default only
     [[ -n "$w" && $c != default ]] && continue
+    [[ $c == gated && $tr != ngsim && $tr != both ]] && continue
     step "$c:$tr" || continue
     case $tr in
       ngsim) data="$N" ;;

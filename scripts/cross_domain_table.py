@@ -15,8 +15,13 @@ import argparse
 import json
 from pathlib import Path
 
-CONFIGS = (("default", "default (decision reads v)"), ("portable", "portable (no v)"),
+CONFIGS = (("gated", "gated = the default since issue 17 (reads v within the real speeds, else a fallback)"),
+           ("default", "v everywhere (the default until issue 17)"), ("portable", "portable (no v)"),
            ("relative", "relative (decision reads v - its window mean)"))
+# rows of the "default" config's files that are gated models (scripts/cross_domain.sh): their own label
+GATED = {"g05r": "NGSIM + simulation, gated, v read from the 0.5th to the 99.5th percentile of the real speeds",
+         "g02r": "NGSIM + simulation, gated, v read from the 0.2nd to the 99.8th percentile of the real speeds",
+         "g05r_w30": "NGSIM + simulation, gated, the simulated windows x0.3 in the fallback"}
 
 
 def _weighted(keep: float, lc: float | None = None, hmm: str = "NGSIM only") -> str:
@@ -33,7 +38,8 @@ TRAINING = (("ngsim", "NGSIM"), ("sim", "simulation"), ("both", "NGSIM + simulat
             ("w100r", _weighted(1)), ("w30r", _weighted(0.3)), ("w5r", _weighted(0.05)),
             ("w30r_lc50", _weighted(0.3, 0.15)), ("w30r_lc30", _weighted(0.3, 0.09)),
             ("w20r_lc30", _weighted(0.2, 0.06)), ("w10r_lc50", _weighted(0.1, 0.05)),
-            ("w10r_lc25", _weighted(0.1, 0.025)), ("w5r_lc50", _weighted(0.05, 0.025)))
+            ("w10r_lc25", _weighted(0.1, 0.025)), ("w5r_lc50", _weighted(0.05, 0.025)),
+            *GATED.items())
 TESTS = (("vehicles", "(a) shared per-vehicle CSV set"), ("commonroad", "(b) shared CommonRoad set"),
          ("sim_test", "(c) unseen simulated roads (6 roads, corpus seed 200)"))
 
@@ -70,7 +76,8 @@ def main() -> int:
                     (ac.get("pooled") or {}).get("opposite")
                 how = ("CV, pooled out of fold" if a.cv_figure == "pooled" else "CV, fold mean") \
                     if isinstance(d[a.metric], dict) else "all windows"
-                rows.append(f"| {clabel} | {tlabel} ({how}) | " + " | ".join("-" if v is None else f"{v:.3f}" for v in vals)
+                label = CONFIGS[0][1].split(" (")[0] if t in GATED else clabel
+                rows.append(f"| {label} | {tlabel} ({how}) | " + " | ".join("-" if v is None else f"{v:.3f}" for v in vals)
                             + f" | {'-' if pooled is None else f'{pooled:.3f}'} |")
         if not rows:
             continue
