@@ -38,10 +38,13 @@ def _baselines():
 
 
 def default_run():
-    """The package's default predictor, read from config/train/default.yaml."""
+    """The default predictor as the sweep trains it, on the shared NGSIM sets alone:
+    config/train/v_everywhere.yaml, the decision reading v in every window (the ablation's step 10, the
+    default until issue 17; the bundled default's range for v and its fallback are there for the simulated
+    roads it also trains on: train-default, scripts/cross_domain.sh)."""
     from .paths import config_file
     import yaml
-    cfg = yaml.safe_load(config_file("train/default.yaml").read_text())
+    cfg = yaml.safe_load(config_file("train/v_everywhere.yaml").read_text())
     cfg.pop("name", None)
     return {"label": "default predictor (HMM bands + decision with v)", "type": "hmm", "config": cfg}
 

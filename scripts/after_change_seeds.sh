@@ -7,8 +7,8 @@ cd "$(dirname "$0")/.."
 out=docs/results/after_change/seeds
 mkdir -p "$out"
 for s in 1 2 3 4; do
-  .venv/bin/driving-intention cv --data ../shared/data/ngsim_us101_commonroad --config config/train/default.yaml \
+  .venv/bin/driving-intention cv --data ../shared/data/ngsim_us101_commonroad --config config/train/v_everywhere.yaml \
     --set seed=$s --json "$out/default_cv_commonroad_seed$s.json"
-  .venv/bin/driving-intention cv --data ../shared/data/ngsim_us101_commonroad --config config/train/default.yaml \
+  .venv/bin/driving-intention cv --data ../shared/data/ngsim_us101_commonroad --config config/train/v_everywhere.yaml \
     --set seed=$s --set after_change_keep=false --json "$out/without_cv_commonroad_seed$s.json"
 done

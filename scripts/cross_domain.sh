@@ -31,13 +31,12 @@ $DI corpus --out .cache/corpus_test --roads 6 --minutes 4 --seed 200 --jobs 2
 N="--data $D/ngsim_us101_vehicles --data $D/ngsim_us101_commonroad"
 CAP="--max-windows 20000"     # windows of the simulated corpus used in training (a uniform random subset)
 EVEN="--max-windows 6500"     # "even": about as many simulated windows as a CSV training fold holds real ones
-# "default": the default until issue 17 (the decision reads v everywhere, HMMs on all windows);
+# "default": the default until issue 17 (config/train/v_everywhere.yaml: the decision reads v everywhere);
 # "gated": config/train/default.yaml as it is now (v read only within the real training speeds, below)
-OLD="--set decision_context_range=null --set decision_context_real=false --set sim_hmm_share=1"
-declare -A CFG=([default]="--config config/train/default.yaml $OLD"
+declare -A CFG=([default]="--config config/train/v_everywhere.yaml"
                 [gated]="--config config/train/default.yaml"
                 [portable]="--config config/train/portable.yaml"
-                [relative]="--config config/train/default.yaml $OLD --set decision_context_relative=true")
+                [relative]="--config config/train/v_everywhere.yaml --set decision_context_relative=true")
 declare -A SRC=([w30]="--set sim_weight=0.3" [w10]="--set sim_weight=0.1"
                 [w30h30]="--set sim_weight=0.3 --set sim_hmm_share=0.3"
                 [w100r]="--set sim_hmm_share=0" [w30r]="--set sim_weight=0.3 --set sim_hmm_share=0"
