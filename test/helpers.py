@@ -36,3 +36,22 @@ def synthetic_samples(n_per_class=40, seed=0, feature_set="target.v1") -> Sample
 def small_model(kind="continuous", Q=3, M=2, K=8, seed=0):
     s = TrainSettings(kind=kind, states=Q, mixtures=M, codebook=K, n_iter=8, seed=seed, n_jobs=1, name=f"test-{kind}")
     return train(synthetic_samples(seed=seed), s)
+
+
+def context_settings(**kw) -> TrainSettings:
+    """Small, fast training settings of a logistic decision that reads v (+ one MLP member)."""
+    base = dict(kind="continuous", states=2, mixtures=1, columns=["theta", "d1", "d2"], decision="logistic",
+                suffix_steps=[9, 1], decision_C=1.0, lc_weight=1.0, decision_context=["v"], decision_mlp=1,
+                decision_mlp_hidden=8, n_iter=5, n_jobs=1, seed=0)
+    base.update(kw)
+    return TrainSettings(**base).validate()
+
+
+def real_and_simulated():
+    """(real, simulated, both): synthetic windows, the 'simulated' part 12 m/s faster, marked as such."""
+    real = synthetic_samples(n_per_class=30, seed=3)
+    sim = synthetic_samples(n_per_class=30, seed=4)
+    sim.X[:, :, 0] += 12.0
+    sim.group = np.array([f"sim:{g}" for g in sim.group], dtype=object)
+    sim.simulated = np.ones(len(sim), dtype=bool)
+    return real, sim, SampleSet.concat([real, sim])

@@ -10,30 +10,11 @@ from driving_intention.models import decision as dec
 from driving_intention.models.model import ModelError
 from driving_intention.models.modelfile import load_model, save_model
 from driving_intention.models.scorer import Scorer
-from driving_intention.models.train import SettingsError, TrainSettings, train
-from driving_intention.samples import SampleSet
+from driving_intention.models.train import SettingsError, train
 
-from helpers import synthetic_samples
+from helpers import context_settings, real_and_simulated
 
 V = 0                                            # the speed column of target.v1
-
-
-def _settings(**kw):
-    base = dict(kind="continuous", states=2, mixtures=1, columns=["theta", "d1", "d2"], decision="logistic",
-                suffix_steps=[9, 1], decision_C=1.0, lc_weight=1.0, decision_context=["v"], decision_mlp=1,
-                decision_mlp_hidden=8, n_iter=5, n_jobs=1, seed=0)
-    base.update(kw)
-    return TrainSettings(**base).validate()
-
-
-def _mixed():
-    """A 'real' part at about 15 m/s and a 'simulated' one at about 27 m/s."""
-    real = synthetic_samples(n_per_class=30, seed=3)
-    sim = synthetic_samples(n_per_class=30, seed=4)
-    sim.X[:, :, V] += 12.0
-    sim.group = np.array([f"sim:{g}" for g in sim.group], dtype=object)
-    sim.simulated = np.ones(len(sim), dtype=bool)
-    return real, sim, SampleSet.concat([real, sim])
 
 
 def _probs(model, samples):
@@ -41,8 +22,8 @@ def _probs(model, samples):
 
 
 def test_inside_the_range_the_context_part_decides_outside_the_fallback(tmp_path):
-    real, _, both = _mixed()
-    m = train(both, _settings(decision_context_range=[0.05, 0.95]))
+    real, _, both = real_and_simulated()
+    m = train(both, context_settings(decision_context_range=[0.05, 0.95]))
     A = m.decision_arrays
     v = both.X[:, :, V]
     assert m.decision["context_range"] == [0.05, 0.95]
@@ -84,8 +65,8 @@ def test_inside_the_range_the_context_part_decides_outside_the_fallback(tmp_path
 
 
 def test_a_model_without_a_range_reads_its_context_everywhere():
-    _, _, both = _mixed()
-    m = train(both, _settings())
+    _, _, both = real_and_simulated()
+    m = train(both, context_settings())
     assert "context_range" not in m.decision and "fb_W" not in m.decision_arrays
     f = np.zeros((3, dec.n_features(m)))
     assert dec.context_inside(m, f) is None
@@ -101,8 +82,8 @@ def test_the_context_part_trained_on_real_windows_is_the_real_only_model():
     """decision_context_real with the HMMs on real windows only: the regression, the MLP members and the
     context scaling are those of the model trained on the real windows alone, bit for bit; the
     simulated windows only reach the fallback."""
-    real, _, both = _mixed()
-    s = _settings(decision_context_range=[0.0, 1.0], decision_context_real=True, sim_hmm_share=0.0)
+    real, _, both = real_and_simulated()
+    s = context_settings(decision_context_range=[0.0, 1.0], decision_context_real=True, sim_hmm_share=0.0)
     gated = train(both, s)
     alone = train(real, s)
     for k in ("W", "b", "ctx_mean", "ctx_scale", "ctx_lo", "ctx_hi", "mlp_W1", "mlp_b1", "mlp_W2", "mlp_b2"):
@@ -126,7 +107,7 @@ def test_the_context_part_trained_on_real_windows_is_the_real_only_model():
 ])
 def test_settings_refuse_a_bad_range(kw, msg):
     with pytest.raises(SettingsError, match=msg):
-        _settings(**kw)
+        context_settings(**kw)
 
 
 @pytest.mark.parametrize("change, msg", [
@@ -138,8 +119,8 @@ def test_settings_refuse_a_bad_range(kw, msg):
     (lambda m: m.decision.__setitem__("context_range", [0.9, 0.1]), "two quantiles"),
 ])
 def test_model_files_with_a_broken_range_are_refused(tmp_path, change, msg):
-    _, _, both = _mixed()
-    m = train(both, _settings(decision_context_range=[0.05, 0.95]))
+    _, _, both = real_and_simulated()
+    m = train(both, context_settings(decision_context_range=[0.05, 0.95]))
     change(m)
     with pytest.raises(ModelError, match=msg):
         m.validate()

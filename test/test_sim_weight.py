@@ -10,28 +10,10 @@ import shutil
 import numpy as np
 import pytest
 
-from driving_intention.models.train import SettingsError, TrainSettings, train
+from driving_intention.models.train import SettingsError, train
 from driving_intention.samples import KEEP, SampleSet
 
-from helpers import synthetic_samples
-
-
-def _settings(**kw):
-    base = dict(kind="continuous", states=2, mixtures=1, columns=["theta", "d1", "d2"], decision="logistic",
-                suffix_steps=[9, 1], decision_C=1.0, lc_weight=1.0, decision_context=["v"], decision_mlp=1,
-                decision_mlp_hidden=8, n_iter=5, n_jobs=1, seed=0)
-    base.update(kw)
-    return TrainSettings(**base).validate()
-
-
-def _mixed():
-    """A 'real' and a 'simulated' part (the latter with other speeds), concatenated."""
-    real = synthetic_samples(n_per_class=30, seed=3)
-    sim = synthetic_samples(n_per_class=30, seed=4)
-    sim.X[:, :, 0] += 12.0
-    sim.group = np.array([f"sim:{g}" for g in sim.group], dtype=object)
-    sim.simulated = np.ones(len(sim), dtype=bool)
-    return real, sim, SampleSet.concat([real, sim])
+from helpers import context_settings, real_and_simulated
 
 
 def _same_model(a, b):
@@ -43,7 +25,7 @@ def _same_model(a, b):
 
 
 def test_concat_and_subset_carry_the_source():
-    real, sim, both = _mixed()
+    real, sim, both = real_and_simulated()
     assert real.simulated is None                          # not known: counts as real
     assert both.simulated.dtype == bool and both.simulated.sum() == len(sim) and not both.simulated[:len(real)].any()
     sub = both.subset(np.arange(len(both)) % 3 == 0)
@@ -54,23 +36,23 @@ def test_concat_and_subset_carry_the_source():
 def test_sim_weight_one_trains_bit_identical_to_no_setting():
     """sim_weight 1 and sim_hmm_share 1 (the defaults) are today's training exactly, and a set that knows
     its simulated windows trains the same as one that does not."""
-    _, _, both = _mixed()
+    _, _, both = real_and_simulated()
     unknown = dataclasses.replace(both, simulated=None)
-    d = _settings().to_dict()
+    d = context_settings().to_dict()
     assert d["sim_weight"] == 1.0 and d["sim_hmm_share"] == 1.0
     assert d["sim_lc_weight"] is None
-    plain = train(unknown, _settings())
-    _same_model(plain, train(both, _settings(sim_weight=1.0, sim_hmm_share=1.0, sim_lc_weight=None)))
-    _same_model(plain, train(both, _settings()))
-    assert train(both, _settings()).meta["training"]["windows_simulated"]["hmm"] == \
-        train(both, _settings()).meta["training"]["windows_simulated"]["available"]
+    plain = train(unknown, context_settings())
+    _same_model(plain, train(both, context_settings(sim_weight=1.0, sim_hmm_share=1.0, sim_lc_weight=None)))
+    _same_model(plain, train(both, context_settings()))
+    assert train(both, context_settings()).meta["training"]["windows_simulated"]["hmm"] == \
+        train(both, context_settings()).meta["training"]["windows_simulated"]["available"]
 
 
 def test_sim_weight_reaches_the_regression_and_the_mlp_members(monkeypatch):
     from sklearn.linear_model import LogisticRegression
     from sklearn.neural_network import MLPClassifier
 
-    _, sim, both = _mixed()
+    _, sim, both = real_and_simulated()
     seen = {"lr": [], "mlp": []}
     for key, cls in (("lr", LogisticRegression), ("mlp", MLPClassifier)):
         orig = cls.fit
@@ -79,7 +61,7 @@ def test_sim_weight_reaches_the_regression_and_the_mlp_members(monkeypatch):
             seen[_key].append(None if sample_weight is None else np.asarray(sample_weight, float).copy())
             return _orig(self, X, y, sample_weight=sample_weight)
         monkeypatch.setattr(cls, "fit", spy)
-    s = _settings(sim_weight=0.25, lc_weight=0.5)
+    s = context_settings(sim_weight=0.25, lc_weight=0.5)
     m = train(both, s)
     base = np.where(both.y == KEEP, 1.0, 0.5)
     want = base * np.where(both.simulated, 0.25, 1.0)
@@ -89,13 +71,13 @@ def test_sim_weight_reaches_the_regression_and_the_mlp_members(monkeypatch):
         np.testing.assert_array_equal(full[-1], want)
     assert m.meta["decision_fit"]["sim_weight"] == 0.25
     # the weight moves the decision, not the HMMs
-    ref = train(both, _settings(lc_weight=0.5))
+    ref = train(both, context_settings(lc_weight=0.5))
     for k in ("means", "covars", "transmat", "startprob", "mean", "scale"):
         assert np.array_equal(m.arrays()[k], ref.arrays()[k]), k
     assert not np.allclose(m.decision_arrays["W"], ref.decision_arrays["W"])
     # the simulated lane-change windows' own weight (sim_lc_weight), times sim_weight
     seen["lr"].clear()
-    m = train(both, _settings(sim_weight=0.5, lc_weight=0.5, sim_lc_weight=0.1))
+    m = train(both, context_settings(sim_weight=0.5, lc_weight=0.5, sim_lc_weight=0.1))
     want = np.where(both.simulated, np.where(both.y == KEEP, 0.5, 0.05), base)
     np.testing.assert_allclose([w for w in seen["lr"] if w is not None and w.size == len(both)][-1], want, rtol=0,
                                atol=1e-15)
@@ -103,14 +85,14 @@ def test_sim_weight_reaches_the_regression_and_the_mlp_members(monkeypatch):
 
 
 def test_sim_hmm_share_zero_trains_the_hmms_on_real_windows_only():
-    real, sim, both = _mixed()
-    m = train(both, _settings(sim_hmm_share=0.0))
-    r = train(real, _settings())
+    real, sim, both = real_and_simulated()
+    m = train(both, context_settings(sim_hmm_share=0.0))
+    r = train(real, context_settings())
     for k in ("means", "covars", "transmat", "startprob", "mean", "scale"):
         assert np.array_equal(m.arrays()[k], r.arrays()[k]), k
     ws = m.meta["training"]["windows_simulated"]
     assert ws["hmm"] == {"left": 0, "right": 0, "keep": 0} and ws["available"]["keep"] == int(np.sum(sim.y == KEEP))
-    half = train(both, _settings(sim_hmm_share=0.5)).meta["training"]["windows_simulated"]
+    half = train(both, context_settings(sim_hmm_share=0.5)).meta["training"]["windows_simulated"]
     for c in ("left", "right", "keep"):
         assert half["hmm"][c] == round(0.5 * half["available"][c])
 
@@ -123,7 +105,7 @@ def test_sim_hmm_share_zero_trains_the_hmms_on_real_windows_only():
                                        "decision_mlp": 0}, "sim_weight needs decision: logistic")])
 def test_settings_refuse_bad_source_weights(kw, msg):
     with pytest.raises(SettingsError, match=msg):
-        _settings(**kw)
+        context_settings(**kw)
 
 
 def test_load_samples_marks_windows_by_folder_kind(vehicles_dir, tmp_path, monkeypatch):
@@ -162,15 +144,15 @@ def test_bands_merge_by_the_windows_the_hmms_see():
     it has, when the HMMs train on real windows only (a fold of the small CommonRoad set)."""
     from driving_intention.models.train import components
 
-    real, sim, both = _mixed()
+    real, sim, both = real_and_simulated()
     hr = np.round(real.h, 1)
     few = (real.y == 1) & (hr == 3.0)           # right changes at 3 s: one real window left
     drop = np.flatnonzero(few)[1:]
     real_small = real.subset(~np.isin(np.arange(len(real)), drop))
     mixed = SampleSet.concat([real_small, sim])
     bands = [[0.0], [0.5], [1.0], [1.5], [2.0], [2.5], [3.0]]
-    s_all = _settings(bands=bands, min_band_windows=2)
-    s_real = _settings(bands=bands, min_band_windows=2, sim_hmm_share=0.0)
+    s_all = context_settings(bands=bands, min_band_windows=2)
+    s_real = context_settings(bands=bands, min_band_windows=2, sim_hmm_share=0.0)
     right = lambda comps: [b for c, b in comps if c == 1]          # noqa: E731
     assert [3.0] in right(components(mixed, s_all))                 # counted with the simulated windows
     assert [3.0] not in right(components(mixed, s_real))            # merged into 2.5 s: one real window
