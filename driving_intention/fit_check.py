@@ -45,7 +45,8 @@ def fit_check(scenes, model, progress: bool = False) -> dict:
     if ranges is None:
         raise ValueError("the model file records no training input ranges (retrain it with this version)")
     K = len(ranges.names)
-    tot = {"answers": 0, "outside": 0, "below": np.zeros(K, np.int64), "above": np.zeros(K, np.int64)}
+    tot = {"answers": 0, "outside": 0, "below": np.zeros(K, np.int64), "above": np.zeros(K, np.int64),
+           "predictions": 0, "without_context": 0}
     it = scenes
     if progress:
         from .progress import bar as tqdm
@@ -59,12 +60,18 @@ def fit_check(scenes, model, progress: bool = False) -> dict:
         tot["outside"] += m.total_outside
         tot["below"] += m.total_below
         tot["above"] += m.total_above
+        tot["predictions"] += pred.counters["predictions"]
+        tot["without_context"] += pred.counters["decided_without_context"]
     n = max(tot["answers"], 1)
+    # a decision that reads its context (v) only within a range: the share of answers its fallback gave
+    gated = model.decision.get("context_range") is not None
+    without = {"decided_without": model.decision.get("context_names", []),
+               "decided_without_share": tot["without_context"] / max(tot["predictions"], 1)} if gated else {}
     return {"model": model.model_id(), "trained_on": ranges.data, "answers": tot["answers"],
             "outside_share": tot["outside"] / n,
             "features": [{"name": name, "training_p01": float(ranges.p_lo[j]), "training_p99": float(ranges.p_hi[j]),
                           "below_share": float(tot["below"][j] / n), "above_share": float(tot["above"][j] / n)}
-                         for j, name in enumerate(ranges.names)]}
+                         for j, name in enumerate(ranges.names)], **without}
 
 
 def format_fit(rep: dict) -> str:
@@ -75,6 +82,9 @@ def format_fit(rep: dict) -> str:
         rng = f"{f['training_p01']:.3g} .. {f['training_p99']:.3g}"
         lines.append(f"{f['name']:<10}{rng:>22}{f['below_share']:>9.3f}{f['above_share']:>9.3f}")
     lines.append(f"answers with any feature outside its training range: {rep['outside_share']:.3f}")
+    if "decided_without" in rep:
+        lines.append(f"answers decided without {', '.join(rep['decided_without'])} (outside the speeds the decision "
+                     f"reads it on: its fallback): {rep['decided_without_share']:.3f}")
     return "\n".join(lines)
 
 

@@ -151,6 +151,9 @@ def test_fit_check_tells_a_road_that_fits_from_one_that_does_not(tmp_path):
     assert r_slow["answers"] > 100 and r_fast["answers"] > 100      # (the fast ones leave the 500 m map)
     v = [f["name"] for f in r_slow["features"]].index("v")
     assert r_slow["outside_share"] == 0.0 and r_fast["features"][v]["above_share"] == 1.0
+    # the default reads v up to its real training speeds: at 10 m/s always, at 50 m/s never (the fallback)
+    assert r_slow["decided_without"] == ["v"] and r_slow["decided_without_share"] == 0.0
+    assert r_fast["decided_without_share"] == 1.0 and "decided without v" in format_fit(r_fast)
     assert r_fast["outside_share"] == 1.0 and "v " in format_fit(r_fast)
     from driving_intention.paths import portable_model_path
     assert fit_check([fast], load_model(portable_model_path()))["outside_share"] == 0.0
