@@ -197,12 +197,18 @@ class VehicleHistory:
         return states_at(ot, ov, q, smooth_s, max_gap_s, max_extrapolation_s)
 
     # ------------------------------------------------------------------ grid rows
+    def _flat(self, slots: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """The ring places of grid indices k (N, W) of vehicles ``slots`` as flat indices into (cap x R):
+        one ``take`` per array instead of a two-array fancy index (half the time)."""
+        return (slots[:, None] * self.R + k % self.R).ravel()
+
     def cached(self, slots: np.ndarray, k: np.ndarray) -> np.ndarray:
         """(N, W) bool: the entry of grid index k[n, w] of vehicle slots[n] can be used as it is."""
-        p = k % self.R
-        s = slots[:, None]
-        hit = self.ck[s, p] == k
-        return hit & (self.cfinal[s, p] | (self.csrc[s, p] == self.newest[slots][:, None]))
+        f = self._flat(slots, k)
+        sh = k.shape
+        hit = self.ck.reshape(-1).take(f).reshape(sh) == k
+        return hit & (self.cfinal.reshape(-1).take(f).reshape(sh)
+                      | (self.csrc.reshape(-1).take(f).reshape(sh) == self.newest[slots][:, None]))
 
     def store(self, slots: np.ndarray, k: np.ndarray, st: States, rows: np.ndarray, logb: np.ndarray,
               lane: np.ndarray, final: np.ndarray) -> None:
@@ -221,7 +227,10 @@ class VehicleHistory:
     def gather(self, slots: np.ndarray, k: np.ndarray):
         """The window entries (N, W, ...) of grid indices k (N, W): covered, exact, extrapolated, feature
         rows, emissions, lane, emissions all finite."""
-        p = k % self.R
-        s = slots[:, None]
-        return (self.ccov[s, p], self.cexact[s, p], self.cextrap[s, p], self.crows[s, p], self.clogb[s, p],
-                self.clane[s, p], self.cfin[s, p])
+        f = self._flat(slots, k)
+        sh = k.shape
+
+        def one(a):
+            return a.reshape((-1,) + a.shape[2:]).take(f, axis=0).reshape(sh + a.shape[2:])
+        return (one(self.ccov), one(self.cexact), one(self.cextrap), one(self.crows), one(self.clogb),
+                one(self.clane), one(self.cfin))
