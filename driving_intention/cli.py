@@ -276,7 +276,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="where the shared NGSIM sets are (default ../shared/data)")
     td.add_argument("--data", action="append", default=[], type=Path,
                     help="a dataset folder of your own road, trained on as real data (repeatable)")
-    td.add_argument("--corpus", type=Path, default=Path(".cache/corpus_train"), help="simulated corpus folder (cache)")
+    from .default_model import CORPUS_DIR
+    td.add_argument("--corpus", type=Path, default=CORPUS_DIR, help=f"simulated corpus folder (cache; default {CORPUS_DIR})")
     td.add_argument("--out", type=Path, default=None, help="model file (default: config/models/default.npz)")
     td.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting of config/train/default.yaml")
     td.add_argument("--jobs", type=int, default=2, help="processes for the corpus and the HMMs")

@@ -133,6 +133,12 @@ def _validate_context(model) -> None:
 RANGE_ARRAYS = ("ctx_lo", "ctx_hi", "fb_W", "fb_b")
 
 
+def is_quantile_pair(q) -> bool:
+    """A context range as the settings and the model file give it: two quantiles [a, b], 0 <= a < b <= 1."""
+    return (isinstance(q, list) and len(q) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                        for x in q) and 0 <= q[0] < q[1] <= 1)
+
+
 def _validate_range(model) -> None:
     d, arrays = model.decision, model.decision_arrays
     q = d.get("context_range")
@@ -141,14 +147,12 @@ def _validate_range(model) -> None:
         if extra:
             raise ModelError(f"decision arrays {extra} given without decision.context_range")
         return
-    if not (isinstance(q, list) and len(q) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                        for x in q) and 0 <= q[0] < q[1] <= 1):
+    if not is_quantile_pair(q):
         raise ModelError(f"decision.context_range must be two quantiles [a, b], 0 <= a < b <= 1, got {q!r}")
     nc = len(d.get("context_columns", []))
     if nc == 0:
         raise ModelError("decision.context_range needs decision.context_columns")
-    n_ev = int(evidence_components(model).size * len(d["suffix_steps"]))
-    want = {"ctx_lo": (nc,), "ctx_hi": (nc,), "fb_W": (N_CLASSES, n_ev), "fb_b": (N_CLASSES,)}
+    want = {"ctx_lo": (nc,), "ctx_hi": (nc,), "fb_W": (N_CLASSES, n_evidence(model)), "fb_b": (N_CLASSES,)}
     for k in RANGE_ARRAYS:
         if k not in arrays:
             raise ModelError(f"a decision with a context range needs the array decision.{k}")
@@ -287,9 +291,13 @@ def evidence_components(model) -> np.ndarray:
     return np.flatnonzero(model.component_class != 2)
 
 
+def n_evidence(model) -> int:
+    """The evidence features of a logistic decision (the first of its features; the fallback reads these)."""
+    return int(evidence_components(model).size * len(model.decision.get("suffix_steps", [])))
+
+
 def n_features(model) -> int:
-    ev = int(evidence_components(model).size * len(model.decision.get("suffix_steps", [])))
-    return ev + len(model.decision.get("context_columns", [])) * int(model.decision.get("context_steps", 0) or 0)
+    return n_evidence(model) + len(model.decision.get("context_columns", [])) * int(model.decision.get("context_steps", 0) or 0)
 
 
 def log_softmax(z: np.ndarray) -> np.ndarray:

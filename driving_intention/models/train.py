@@ -59,6 +59,7 @@ import numpy as np
 from ..features import RegionParams, columns as feature_columns, resolve_feature_set
 from ..samples import HORIZONS_S, KEEP, LABELS, SampleSet
 from . import continuous, discrete
+from .decision import is_quantile_pair
 from .input_ranges import read_columns, training_ranges
 from .model import IntentionModel, ModelError
 
@@ -188,9 +189,7 @@ class TrainSettings:
         need(not self.decision_context or self.decision == "logistic", "decision_context needs decision: logistic")
         need(isinstance(self.decision_context_relative, bool), "decision_context_relative must be true or false")
         q = self.decision_context_range
-        need(q is None or (isinstance(q, list) and len(q) == 2
-                           and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in q)
-                           and 0 <= q[0] < q[1] <= 1),
+        need(q is None or is_quantile_pair(q),
              f"decision_context_range must be null or two quantiles [a, b], 0 <= a < b <= 1, got {q!r}")
         need(q is None or self.decision_context, "decision_context_range needs decision_context")
         need(isinstance(self.decision_context_real, bool), "decision_context_real must be true or false")
@@ -330,7 +329,7 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
     fit.update({"lc_weight": float(w_lc), "sim_weight": float(s.sim_weight), "sim_lc_weight": float(w_lc_sim)})
     if gated:
         # the fallback first, on every window: the evidence alone (the context columns come last in f)
-        n_ev = f.shape[1] - len(model.decision.get("context_columns", [])) * int(model.decision["context_steps"])
+        n_ev = dec.n_evidence(model)
         fb_W, fb_b, fb_C, fb_scores = _fit_regression(f[:, :n_ev], samples, weight, s.decision_C)
         model.decision_arrays.update({"fb_W": fb_W, "fb_b": fb_b})
         fit["fallback"] = {"C": fb_C, **({"C_scores": fb_scores} if fb_scores else {}), "windows": int(N)}

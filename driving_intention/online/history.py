@@ -197,18 +197,21 @@ class VehicleHistory:
         return states_at(ot, ov, q, smooth_s, max_gap_s, max_extrapolation_s)
 
     # ------------------------------------------------------------------ grid rows
-    def _flat(self, slots: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """The ring places of grid indices k (N, W) of vehicles ``slots`` as flat indices into (cap x R):
-        one ``take`` per array instead of a two-array fancy index (half the time)."""
-        return (slots[:, None] * self.R + k % self.R).ravel()
+    def _ring_taker(self, slots: np.ndarray, k: np.ndarray):
+        """A function taking the entries (N, W, ...) of grid indices k (N, W) of vehicles ``slots`` from a
+        ring array (cap, R, ...): one ``take`` on flat ring places instead of a two-array fancy index (half
+        the time)."""
+        f = (slots[:, None] * self.R + k % self.R).ravel()
+        sh = k.shape
+
+        def take(a):
+            return a.reshape((-1,) + a.shape[2:]).take(f, axis=0).reshape(sh + a.shape[2:])
+        return take
 
     def cached(self, slots: np.ndarray, k: np.ndarray) -> np.ndarray:
         """(N, W) bool: the entry of grid index k[n, w] of vehicle slots[n] can be used as it is."""
-        f = self._flat(slots, k)
-        sh = k.shape
-        hit = self.ck.reshape(-1).take(f).reshape(sh) == k
-        return hit & (self.cfinal.reshape(-1).take(f).reshape(sh)
-                      | (self.csrc.reshape(-1).take(f).reshape(sh) == self.newest[slots][:, None]))
+        take = self._ring_taker(slots, k)
+        return (take(self.ck) == k) & (take(self.cfinal) | (take(self.csrc) == self.newest[slots][:, None]))
 
     def store(self, slots: np.ndarray, k: np.ndarray, st: States, rows: np.ndarray, logb: np.ndarray,
               lane: np.ndarray, final: np.ndarray) -> None:
@@ -227,10 +230,6 @@ class VehicleHistory:
     def gather(self, slots: np.ndarray, k: np.ndarray):
         """The window entries (N, W, ...) of grid indices k (N, W): covered, exact, extrapolated, feature
         rows, emissions, lane, emissions all finite."""
-        f = self._flat(slots, k)
-        sh = k.shape
-
-        def one(a):
-            return a.reshape((-1,) + a.shape[2:]).take(f, axis=0).reshape(sh + a.shape[2:])
-        return (one(self.ccov), one(self.cexact), one(self.cextrap), one(self.crows), one(self.clogb),
-                one(self.clane), one(self.cfin))
+        take = self._ring_taker(slots, k)
+        return (take(self.ccov), take(self.cexact), take(self.cextrap), take(self.crows), take(self.clogb),
+                take(self.clane), take(self.cfin))
