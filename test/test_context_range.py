@@ -1,5 +1,6 @@
 """The decision's context read only within its training range (issue 17): training settings
-decision_context_range (the quantile) and decision_context_real (the context part on real windows only),
+decision_context_range (the quantile) and decision_context_real (the context part on real windows only;
+decision_context_sim_in_range: plus the simulated ones inside the real range),
 the fallback on the evidence alone for every other window, its arrays in the model file."""
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from driving_intention.models.model import ModelError
 from driving_intention.models.modelfile import load_model, save_model
 from driving_intention.models.scorer import Scorer
 from driving_intention.models.train import SettingsError, train
+from driving_intention.samples import SampleSet
 
 from helpers import context_settings, real_and_simulated
 
@@ -97,6 +99,26 @@ def test_the_context_part_trained_on_real_windows_is_the_real_only_model():
     assert gated.decision_arrays["ctx_hi"][0] == real.X[:, :, V].max()
 
 
+def test_simulated_windows_inside_the_real_range_also_train_the_context_part():
+    """decision_context_sim_in_range: the range still comes from the real windows, and the context part
+    trains on the real windows plus the simulated ones inside that range (which it decides at run time)."""
+    real, sim, _ = real_and_simulated()
+    sim.X = sim.X.copy()
+    sim.X[::2, :, V] -= 12.0                      # half of the simulated windows at the real speeds
+    both = SampleSet.concat([real, sim])
+    base = dict(decision_context_range=[0.0, 1.0], decision_context_real=True, sim_hmm_share=0.0)
+    only_real = train(both, context_settings(**base))
+    m = train(both, context_settings(**base, decision_context_sim_in_range=True))
+    A = m.decision_arrays
+    for k in ("ctx_lo", "ctx_hi", "ctx_mean", "ctx_scale", "fb_W", "fb_b"):
+        assert np.array_equal(A[k], only_real.decision_arrays[k]), k
+    v = sim.X[:, :, V]
+    n_in = int(np.all((v >= A["ctx_lo"][0]) & (v <= A["ctx_hi"][0]), axis=1).sum())
+    assert 0 < n_in < len(sim)                    # the case is a real one: some inside, some out
+    assert m.meta["decision_fit"]["context_windows"] == len(real) + n_in
+    assert not np.array_equal(A["W"], only_real.decision_arrays["W"])
+
+
 @pytest.mark.parametrize("kw, msg", [
     (dict(decision_context=[], decision_context_range=[0, 0.99]), "needs decision_context"),
     (dict(decision_context_range=0.01), "two quantiles"),
@@ -104,6 +126,7 @@ def test_the_context_part_trained_on_real_windows_is_the_real_only_model():
     (dict(decision_context_range=[0, 1.01]), "two quantiles"),
     (dict(decision_context_range=[True, 0.9]), "two quantiles"),
     (dict(decision_context_real=True), "needs decision_context_range"),
+    (dict(decision_context_range=[0, 1], decision_context_sim_in_range=True), "needs decision_context_real"),
 ])
 def test_settings_refuse_a_bad_range(kw, msg):
     with pytest.raises(SettingsError, match=msg):

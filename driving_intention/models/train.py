@@ -29,6 +29,9 @@ Settings file (config/train/*.yaml), all keys optional::
                                   # logistic regression over the HMM evidence alone, trained on all windows
     decision_context_real: false  # the context part (regression + MLPs) trains on real windows only; the
                                   # simulated ones train the fallback (needs decision_context_range)
+    decision_context_sim_in_range: false  # with decision_context_real: the simulated windows whose context lies
+                                  # within the (real) range train the context part too (at sim_weight), as
+                                  # it decides them at run time
     decision_mlp: 0               # logistic: MLP members averaged with the regression (0 = none)
     decision_mlp_hidden: 64       # ... hidden ReLU units of each
     decision_mlp_alpha: 0.1       # ... their L2 penalty
@@ -92,6 +95,7 @@ class TrainSettings:
     decision_context_relative: bool = False
     decision_context_range: object = None
     decision_context_real: bool = False
+    decision_context_sim_in_range: bool = False
     decision_mlp: int = 0
     decision_mlp_hidden: int = 64
     decision_mlp_alpha: float = 0.1
@@ -195,6 +199,9 @@ class TrainSettings:
         need(isinstance(self.decision_context_real, bool), "decision_context_real must be true or false")
         need(not self.decision_context_real or q is not None,
              "decision_context_real needs decision_context_range (the simulated windows train the fallback)")
+        need(isinstance(self.decision_context_sim_in_range, bool), "decision_context_sim_in_range must be true or false")
+        need(not self.decision_context_sim_in_range or self.decision_context_real,
+             "decision_context_sim_in_range needs decision_context_real (the range comes from the real windows)")
         for k, lo, hi in (("decision_mlp", 0, 16), ("decision_mlp_hidden", 1, 1024)):
             v = getattr(self, k)
             need(isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, f"{k} must be an integer in {lo}..{hi}, got {v!r}")
@@ -334,6 +341,9 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
         model.decision_arrays.update({"fb_W": fb_W, "fb_b": fb_b})
         fit["fallback"] = {"C": fb_C, **({"C_scores": fb_scores} if fb_scores else {}), "windows": int(N)}
         if head is not None:
+            if s.decision_context_sim_in_range:
+                # the simulated windows the context part decides at run time: inside the real range
+                head = head | dec.context_inside(model, f)
             f, samples, weight = f[head], samples.subset(head), weight[head]
         fit["context_windows"] = int(len(samples))
     W, b, C, scores, (mu, sd, fz) = _fit_regression(f, samples, weight, s.decision_C, keep_z=True)
