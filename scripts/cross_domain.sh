@@ -17,7 +17,9 @@
 # its v-reading part trained on NGSIM only (decision_context_real) as the HMMs (sim_hmm_share 0), every other
 # window decided by a fallback on the HMM evidence alone, trained on NGSIM + simulation. Rows g05r / g02r: the
 # range from the 0.5th / 0.2nd percentile (also at the low end) to the 99.5th / 99.8th; g05r_w30: the
-# simulated windows at x0.3 in the fallback.
+# simulated windows at x0.3 in the fallback. Rows gi*: gated, and the simulated windows inside the real range
+# train the v-reading part too (decision_context_sim_in_range) at sim_weight / sim_lc_weight (gi30_lc30: x0.3 / x0.3);
+# _h15: only the simulated lane changes up to 1.5 s ahead (decision_context_sim_max_h).
 # STEPS="..." runs a subset (names below); each step is skipped when its JSON exists (FRESH=1 redoes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -49,8 +51,15 @@ declare -A SRC=([w30]="--set sim_weight=0.3" [w10]="--set sim_weight=0.1"
                 [w5r_lc50]="--set sim_weight=0.05 --set sim_hmm_share=0 --set sim_lc_weight=0.5"
                 [g05r]="--set decision_context_range=[0.005,0.995] --set decision_context_real=true --set sim_hmm_share=0"
                 [g02r]="--set decision_context_range=[0.002,0.998] --set decision_context_real=true --set sim_hmm_share=0"
-                [g05r_w30]="--set decision_context_range=[0,0.995] --set decision_context_real=true --set sim_hmm_share=0 --set sim_weight=0.3")
-WEIGHTED="w30 w10 w30h30 w100r w30r w5r w30r_lc50 w30r_lc30 w20r_lc30 w10r_lc50 w10r_lc25 w5r_lc50 g05r g02r g05r_w30"
+                [g05r_w30]="--set decision_context_range=[0,0.995] --set decision_context_real=true --set sim_hmm_share=0 --set sim_weight=0.3"
+                [gi100]="--set decision_context_range=[0,0.995] --set decision_context_real=true --set decision_context_sim_in_range=true --set sim_hmm_share=0"
+                [gi30_lc30]="--set decision_context_range=[0,0.995] --set decision_context_real=true --set decision_context_sim_in_range=true --set sim_hmm_share=0 --set sim_weight=0.3 --set sim_lc_weight=0.3"
+                [gi10_lc50]="--set decision_context_range=[0,0.995] --set decision_context_real=true --set decision_context_sim_in_range=true --set sim_hmm_share=0 --set sim_weight=0.1 --set sim_lc_weight=0.5"
+                [gi30_lc50]="--set decision_context_range=[0,0.995] --set decision_context_real=true --set decision_context_sim_in_range=true --set sim_hmm_share=0 --set sim_weight=0.3 --set sim_lc_weight=0.5"
+                [gi20_lc50]="--set decision_context_range=[0,0.995] --set decision_context_real=true --set decision_context_sim_in_range=true --set sim_hmm_share=0 --set sim_weight=0.2 --set sim_lc_weight=0.5"
+                [gi50_lc30]="--set decision_context_range=[0,0.995] --set decision_context_real=true --set decision_context_sim_in_range=true --set sim_hmm_share=0 --set sim_weight=0.5 --set sim_lc_weight=0.3"
+                [gi20_lc50_h15]="--set decision_context_range=[0,0.995] --set decision_context_real=true --set decision_context_sim_in_range=true --set sim_hmm_share=0 --set sim_weight=0.2 --set sim_lc_weight=0.5 --set decision_context_sim_max_h=1.5")
+WEIGHTED="w30 w10 w30h30 w100r w30r w5r w30r_lc50 w30r_lc30 w20r_lc30 w10r_lc50 w10r_lc25 w5r_lc50 g05r g02r g05r_w30 gi100 gi30_lc30 gi10_lc50 gi30_lc50 gi20_lc50 gi50_lc30 gi20_lc50_h15"
 step() { [[ -z "${STEPS:-}" || " $STEPS " == *" $1 "* ]]; }
 need() { [[ -n "${FRESH:-}" || ! -s "$1" ]]; }
 for tr in ngsim sim both even $WEIGHTED; do

@@ -21,7 +21,15 @@ CONFIGS = (("gated", "gated = the default since issue 17 (reads v within the rea
 # rows of the "default" config's files that are gated models (scripts/cross_domain.sh): their own label
 GATED = {"g05r": "NGSIM + simulation, gated, v read from the 0.5th to the 99.5th percentile of the real speeds",
          "g02r": "NGSIM + simulation, gated, v read from the 0.2nd to the 99.8th percentile of the real speeds",
-         "g05r_w30": "NGSIM + simulation, gated, the simulated windows x0.3 in the fallback"}
+         "g05r_w30": "NGSIM + simulation, gated, the simulated windows x0.3 in the fallback",
+         **{k: f"NGSIM + simulation, gated, the simulated windows within the real speeds also train the v-reading "
+               f"part at {w}" for k, w in (("gi100", "x1"), ("gi30_lc30", "keep x0.3 / lane change x0.09"),
+                                           ("gi10_lc50", "keep x0.1 / lane change x0.05"),
+                                           ("gi30_lc50", "keep x0.3 / lane change x0.15"),
+                                           ("gi20_lc50", "keep x0.2 / lane change x0.1"),
+                                           ("gi50_lc30", "keep x0.5 / lane change x0.15"),
+                                           ("gi20_lc50_h15", "keep x0.2 / lane change x0.1, lane changes up to "
+                                                             "1.5 s ahead"))}}
 
 
 def _weighted(keep: float, lc: float | None = None, hmm: str = "NGSIM only") -> str:

@@ -12,7 +12,7 @@ from driving_intention.models.model import ModelError
 from driving_intention.models.modelfile import load_model, save_model
 from driving_intention.models.scorer import Scorer
 from driving_intention.models.train import SettingsError, train
-from driving_intention.samples import SampleSet
+from driving_intention.samples import KEEP, SampleSet
 
 from helpers import context_settings, real_and_simulated
 
@@ -117,6 +117,13 @@ def test_simulated_windows_inside_the_real_range_also_train_the_context_part():
     assert 0 < n_in < len(sim)                    # the case is a real one: some inside, some out
     assert m.meta["decision_fit"]["context_windows"] == len(real) + n_in
     assert not np.array_equal(A["W"], only_real.decision_arrays["W"])
+    # ... and only the simulated lane changes up to a prediction time (keep windows all)
+    h_max = 1.0
+    near = train(both, context_settings(**base, decision_context_sim_in_range=True, decision_context_sim_max_h=h_max))
+    inside = np.all((v >= A["ctx_lo"][0]) & (v <= A["ctx_hi"][0]), axis=1)
+    far = (sim.y != KEEP) & ~(sim.h <= h_max)
+    assert (inside & far).sum() > 0
+    assert near.meta["decision_fit"]["context_windows"] == len(real) + int((inside & ~far).sum())
 
 
 @pytest.mark.parametrize("kw, msg", [
@@ -127,6 +134,10 @@ def test_simulated_windows_inside_the_real_range_also_train_the_context_part():
     (dict(decision_context_range=[True, 0.9]), "two quantiles"),
     (dict(decision_context_real=True), "needs decision_context_range"),
     (dict(decision_context_range=[0, 1], decision_context_sim_in_range=True), "needs decision_context_real"),
+    (dict(decision_context_range=[0, 1], decision_context_real=True, decision_context_sim_max_h=1.0),
+     "needs decision_context_sim_in_range"),
+    (dict(decision_context_range=[0, 1], decision_context_real=True, decision_context_sim_in_range=True,
+          decision_context_sim_max_h=-1), "prediction time"),
 ])
 def test_settings_refuse_a_bad_range(kw, msg):
     with pytest.raises(SettingsError, match=msg):

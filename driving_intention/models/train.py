@@ -32,6 +32,8 @@ Settings file (config/train/*.yaml), all keys optional::
     decision_context_sim_in_range: false  # with decision_context_real: the simulated windows whose context lies
                                   # within the (real) range train the context part too (at sim_weight), as
                                   # it decides them at run time
+    decision_context_sim_max_h: null  # ... but only the simulated lane-change windows up to this prediction time
+                                  # [s] (null = all): a simulator's lane changes may show nothing seconds ahead
     decision_mlp: 0               # logistic: MLP members averaged with the regression (0 = none)
     decision_mlp_hidden: 64       # ... hidden ReLU units of each
     decision_mlp_alpha: 0.1       # ... their L2 penalty
@@ -53,6 +55,7 @@ Standardisation, codebook and HMMs are fitted on the given (training) samples on
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,6 +99,7 @@ class TrainSettings:
     decision_context_range: object = None
     decision_context_real: bool = False
     decision_context_sim_in_range: bool = False
+    decision_context_sim_max_h: object = None
     decision_mlp: int = 0
     decision_mlp_hidden: int = 64
     decision_mlp_alpha: float = 0.1
@@ -202,6 +206,10 @@ class TrainSettings:
         need(isinstance(self.decision_context_sim_in_range, bool), "decision_context_sim_in_range must be true or false")
         need(not self.decision_context_sim_in_range or self.decision_context_real,
              "decision_context_sim_in_range needs decision_context_real (the range comes from the real windows)")
+        h = self.decision_context_sim_max_h
+        need(h is None or (isinstance(h, (int, float)) and not isinstance(h, bool) and math.isfinite(h) and h >= 0),
+             f"decision_context_sim_max_h must be null or a prediction time >= 0 [s], got {h!r}")
+        need(h is None or self.decision_context_sim_in_range, "decision_context_sim_max_h needs decision_context_sim_in_range")
         for k, lo, hi in (("decision_mlp", 0, 16), ("decision_mlp_hidden", 1, 1024)):
             v = getattr(self, k)
             need(isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, f"{k} must be an integer in {lo}..{hi}, got {v!r}")
@@ -343,7 +351,11 @@ def fit_logistic_decision(model: IntentionModel, samples: SampleSet, s: TrainSet
         if head is not None:
             if s.decision_context_sim_in_range:
                 # the simulated windows the context part decides at run time: inside the real range
-                head = head | dec.context_inside(model, f)
+                sim_in = dec.context_inside(model, f)
+                if s.decision_context_sim_max_h is not None:     # lane changes far ahead: left out
+                    far = (samples.y != KEEP) & ~(samples.h <= float(s.decision_context_sim_max_h) + 1e-9)
+                    sim_in = sim_in & ~far
+                head = head | sim_in
             f, samples, weight = f[head], samples.subset(head), weight[head]
         fit["context_windows"] = int(len(samples))
     W, b, C, scores, (mu, sd, fz) = _fit_regression(f, samples, weight, s.decision_C, keep_z=True)
