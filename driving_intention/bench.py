@@ -237,10 +237,59 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     return out
 
 
+def bench_paced(quick: bool, n: int = 200, rate_hz: float = 10.0) -> dict:
+    """The node's cycle (decode, update with paths, answer bytes) at the feed's pace -- one message every
+    1 / rate_hz of wall time, idle in between, as the node runs it -- against the same cycle back to back
+    (no pause), alternating in blocks of 20 messages within the run (the first 5 of a back-to-back block,
+    still cold, not counted). On this VM a cycle after 100 ms idle
+    takes about twice as long as a hot one (its code and data out of the caches; thread CPU time = wall
+    time, no page faults): `node_cycle`'s back-to-back figures understate what the node takes live."""
+    from rclpy.serialization import serialize_message
+
+    from .lanes import LaneMap
+    from .models import load_model
+    from .online import OnlineConfig, OnlinePredictor, limit_blas_threads
+    from .paths import config_file, default_model_path
+    from .ros.cdr import decode_tracked_array
+    from .ros.cdr_answer import encode_answer
+
+    blas = limit_blas_threads(1)
+    lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
+    model = load_model(default_model_path())
+    warm, blocks, B = 60, (8 if quick else 30), 20
+    msgs = [serialize_message(m) for m in synthetic_messages(n, warm + B * blocks)]
+    op = OnlinePredictor(model, lm, OnlineConfig(paths=True))
+    times: dict = {"paced": [], "back_to_back": []}
+    period = 1.0 / rate_hz
+    print(f"paced: {n} vehicles, {B * blocks} cycles, half of them {period * 1e3:.0f} ms apart ...", flush=True)
+    for k, raw in enumerate(msgs):
+        mode = "back_to_back" if k < warm or ((k - warm) // B) % 2 else "paced"
+        if mode == "paced":
+            time.sleep(period)
+        t0 = time.perf_counter()
+        dec = decode_tracked_array(raw)
+        ans = op.update(dec.stamp, dec.batch)
+        encode_answer(ans, dec.sec, dec.nanosec, "map", "bench")
+        if k >= warm and (mode == "paced" or (k - warm) % B >= 5):
+            times[mode].append((time.perf_counter() - t0) * 1e3)
+    if blas is not None:
+        blas.restore_original_limits()
+    out = {"n": n, "rate_hz": rate_hz, "paths": True, "cycles": {m: len(t) for m, t in times.items()}}
+    for mode, t in times.items():
+        out[f"{mode}_p50_ms"] = round(percentile(t, 50), 3)
+        out[f"{mode}_p99_ms"] = round(percentile(t, 99), 3)
+    out["paced_vs_back_to_back_p50"] = round(out["paced_p50_ms"] / out["back_to_back_p50_ms"], 2)
+    print(f"paced    n={n}: at {rate_hz:g} Hz p50 {out['paced_p50_ms']:.2f} ms p99 {out['paced_p99_ms']:.2f} ms; "
+          f"back to back p50 {out['back_to_back_p50_ms']:.2f} ms p99 {out['back_to_back_p99_ms']:.2f} ms "
+          f"(ratio {out['paced_vs_back_to_back_p50']:.2f})", flush=True)
+    return out
+
+
 def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = "single_threaded") -> tuple[dict, dict]:
     from . import ros_env
     domain = ros_env.apply()
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -275,6 +324,15 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
                 lat.append((time.perf_counter() - t) * 1e3)
 
         cli.create_subscription(VehicleIntentionArray, params["output_topic"], on_answer, rel, raw=True)
+        node_ms: list = []                       # the node's own callback time, from its diagnostics
+
+        def on_diag(msg):
+            for stt in msg.status:
+                kv = {v.key: v.value for v in stt.values}
+                if "cycle_ms_mean" in kv and lat:           # periods with answers measured
+                    node_ms.append((float(kv["cycle_ms_mean"]), float(kv["cycle_ms_p99"])))
+
+        cli.create_subscription(DiagnosticArray, params["diagnostics_topic"], on_diag, 10)
         pub = cli.create_publisher(TrackedVehicleArray, params["input_topic"], rel)
         deadline = time.time() + 30
         while (pub.get_subscription_count() == 0 or cli.count_publishers(params["output_topic"]) == 0) \
@@ -308,10 +366,17 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
            "p50_ms": round(percentile(lat, 50), 3),
            "p99_ms": round(percentile(lat, 99), 3), "max_ms": round(max(lat), 3) if lat else None,
            "sent": len(sent), "answered": len(lat), "lost": len(sent) - len(lat)}
+    if node_ms:
+        # inside the node (its diagnostics: input callback -> answer published, per diagnostics period): the
+        # rest of the end-to-end figure is DDS, the executors and the client (scripts/e2e_floor.py: that floor)
+        e2e["node_callback_ms_mean"] = round(float(np.median([m for m, _ in node_ms])), 3)
+        e2e["node_callback_ms_p99"] = round(float(np.median([q for _, q in node_ms])), 3)
     mem = {"rss_mb_idle": round(rss0, 1), "rss_mb": round(rss_warm or rss_end, 1), "rss_mb_end": round(rss_end, 1),
            "per_vehicle_kb": round(((rss_warm or rss_end) - rss0) * 1024 / n, 1), "vehicles": n}
     print(f"e2e      {executor} executor, n={n} at {rate_hz:g} Hz for {duration:g} s: p50 {e2e['p50_ms']:.2f} ms  p99 {e2e['p99_ms']:.2f} ms  "
-          f"sent {e2e['sent']} answered {e2e['answered']}", flush=True)
+          f"sent {e2e['sent']} answered {e2e['answered']}" + (
+              f"; in the node's callback: mean {e2e['node_callback_ms_mean']:.2f} ms, p99 {e2e['node_callback_ms_p99']:.2f} ms"
+              " (median over its diagnostics periods)" if node_ms else ""), flush=True)
     print(f"memory   node RSS {mem['rss_mb_idle']} MB idle, {mem['rss_mb']} MB with {n} vehicles "
           f"({mem['per_vehicle_kb']} kB per vehicle), {mem['rss_mb_end']} MB at the end", flush=True)
     return e2e, mem
@@ -542,7 +607,7 @@ def bench_partition(quick: bool, n: int = 2000) -> dict:
     return out
 
 
-BENCHES = ("scoring", "node_cycle", "e2e", "training", "replay", "startup", "partition", "scale")
+BENCHES = ("scoring", "node_cycle", "paced", "e2e", "training", "replay", "startup", "partition", "scale")
 
 
 def cmd_bench(a) -> int:
@@ -562,6 +627,8 @@ def cmd_bench(a) -> int:
             res["scoring"] = bench_scoring(a.quick)
         if "node_cycle" in only:
             res["node_cycle"] = bench_node_cycle(a.quick)
+        if "paced" in only:
+            res["paced"] = bench_paced(a.quick)
         if "e2e" in only:
             res["e2e"], mem = bench_e2e(a.quick, n=getattr(a, "e2e_vehicles", 200))
             # the same with rclpy's EventsExecutor in the node (parameter executor: events), right after

@@ -26,6 +26,8 @@ def test_bench_quick_node_cycle_and_e2e(tmp_path):
     e = d["e2e"]
     assert e["n"] == 20 and e["sent"] == e["answered"] == 200 and e["lost"] == 0
     assert 0 < e["p50_ms"] <= e["p99_ms"]
+    # the node's own callback time, read from its diagnostics during the run
+    assert 0 < e["node_callback_ms_mean"] and 0 < e["node_callback_ms_p99"]
     assert d["machine"]["cpus"] >= 1 and d["memory"]["rss_mb"] > d["memory"]["rss_mb_idle"] > 0
 
 
@@ -41,3 +43,12 @@ def test_cycle_profile_times_every_stage_of_the_real_cycle():
         if parent is not None:
             assert rows[label]["p50_ms"] <= rows[parent]["p50_ms"] + 1e-3, label
     assert 0 < out["cycle_p50_ms"] <= out["cycle_p99_ms"] and len(out["cprofile_top"]) == 5
+
+
+def test_paced_cycle_measures_both_paces():
+    from driving_intention.bench import bench_paced
+    out = bench_paced(True, n=20)
+    assert out["cycles"] == {"paced": 80, "back_to_back": 60}      # 4 blocks each; 5 per back-to-back block cold
+    for m in ("paced", "back_to_back"):
+        assert 0 < out[f"{m}_p50_ms"] <= out[f"{m}_p99_ms"]
+    assert out["paced_vs_back_to_back_p50"] > 0
