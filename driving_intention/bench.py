@@ -285,6 +285,17 @@ def bench_paced(quick: bool, n: int = 200, rate_hz: float = 10.0) -> dict:
     return out
 
 
+def spin_until(node, target: float) -> None:
+    """Spin ``node`` (its callbacks run meanwhile) until time.perf_counter() reaches ``target``: the
+    end-to-end client's pacing, waits of at most 2 ms."""
+    import rclpy
+    while True:
+        now = time.perf_counter()
+        if now >= target:
+            return
+        rclpy.spin_once(node, timeout_sec=min(0.002, target - now))
+
+
 def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = "single_threaded") -> tuple[dict, dict]:
     from . import ros_env
     domain = ros_env.apply()
@@ -342,12 +353,7 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
         t_start = time.perf_counter()
         rss_warm = None
         for k, (sec, nsec, raw) in enumerate(msgs):
-            target = t_start + k * period
-            while True:
-                now = time.perf_counter()
-                if now >= target:
-                    break
-                rclpy.spin_once(cli, timeout_sec=min(0.002, target - now))
+            spin_until(cli, t_start + k * period)
             sent[(sec, nsec)] = time.perf_counter()
             pub.publish(raw)
             if k == int(10 * rate_hz):

@@ -55,6 +55,7 @@ def run(size: int, seconds: float, n: int, rate_hz: float = 10.0) -> dict:
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.serialization import serialize_message
 
+    from driving_intention.bench import spin_until
     from driving_intention.cycle_profile import synthetic_messages
 
     count = int(seconds * rate_hz)
@@ -85,13 +86,8 @@ def run(size: int, seconds: float, n: int, rate_hz: float = 10.0) -> dict:
         rclpy.spin_once(cli, timeout_sec=0.05)
     period = 1.0 / rate_hz
     t0 = time.perf_counter()
-    for k, (sec, nsec, raw) in enumerate(msgs):       # the bench's client loop, unchanged
-        target = t0 + k * period
-        while True:
-            now = time.perf_counter()
-            if now >= target:
-                break
-            rclpy.spin_once(cli, timeout_sec=min(0.002, target - now))
+    for k, (sec, nsec, raw) in enumerate(msgs):       # the bench's client loop
+        spin_until(cli, t0 + k * period)
         sent[(sec, nsec)] = time.perf_counter()
         pub.publish(raw)
     t_end = time.time() + 5
