@@ -25,7 +25,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def echo(in_topic: str, out_topic: str, size: int, ready) -> None:
+def echo(in_topic: str, out_topic: str, size: int, ready, domain: int) -> None:
+    from driving_intention import ros_env
+    ros_env.apply(domain)                        # a fresh process: the loopback environment, the same domain
     import rclpy
     from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -49,7 +51,7 @@ def echo(in_topic: str, out_topic: str, size: int, ready) -> None:
     ex.spin()
 
 
-def run(size: int, seconds: float, n: int, rate_hz: float = 10.0) -> dict:
+def run(size: int, seconds: float, n: int, domain: int, rate_hz: float = 10.0) -> dict:
     import rclpy
     from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -63,7 +65,7 @@ def run(size: int, seconds: float, n: int, rate_hz: float = 10.0) -> dict:
     ns = f"/floor{mp.current_process().pid}_{run.k}"
     ctx = mp.get_context("spawn")              # a fresh interpreter: no rclpy state inherited
     ready = ctx.Event()
-    proc = ctx.Process(target=echo, args=(f"{ns}/in", f"{ns}/out", size, ready),
+    proc = ctx.Process(target=echo, args=(f"{ns}/in", f"{ns}/out", size, ready, domain),
                                            daemon=True)
     proc.start()
     ready.wait(30)
@@ -113,13 +115,13 @@ def main() -> int:
     a = ap.parse_args()
     from driving_intention import ros_env
     from driving_intention.bench import machine
-    ros_env.apply()
+    domain = ros_env.apply()
     import rclpy
     rclpy.init()
     rows = []
     for size in a.sizes:
         for _ in range(2):                      # twice: how much one run's figures move
-            r = run(size, a.seconds, a.vehicles)
+            r = run(size, a.seconds, a.vehicles, domain)
             rows.append(r)
             print(f"echo  answer {size / 1000:5.0f} kB  p50 {r['p50_ms']:6.2f} ms  p99 {r['p99_ms']:6.2f} ms"
                   f"  max {r['max_ms']:6.2f} ms  ({r['answered']}/{r['sent']} answered)", flush=True)
