@@ -241,24 +241,13 @@ def bench_paced(quick: bool, n: int = 200, rate_hz: float = 10.0) -> dict:
     """The node's cycle (decode, update with paths, answer bytes) at the feed's pace -- one message every
     1 / rate_hz of wall time, idle in between, as the node runs it -- against the same cycle back to back
     (no pause), alternating in blocks of 20 messages within the run (the first 5 of a back-to-back block,
-    still cold, not counted). On this VM a cycle after 100 ms idle
-    takes about twice as long as a hot one (its code and data out of the caches; thread CPU time = wall
-    time, no page faults): `node_cycle`'s back-to-back figures understate what the node takes live."""
-    from rclpy.serialization import serialize_message
+    still cold, not counted). On this VM a cycle after 100 ms idle takes 1.3-2x as long as a hot one (its
+    code and data out of the caches; thread CPU time = wall time, no page faults; docs/performance.md):
+    `node_cycle`'s back-to-back figures understate what the node takes live."""
+    from .cycle_profile import cycle_setup, run_cycle
 
-    from .lanes import LaneMap
-    from .models import load_model
-    from .online import OnlineConfig, OnlinePredictor, limit_blas_threads
-    from .paths import config_file, default_model_path
-    from .ros.cdr import decode_tracked_array
-    from .ros.cdr_answer import encode_answer
-
-    blas = limit_blas_threads(1)
-    lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
-    model = load_model(default_model_path())
     warm, blocks, B = 60, (8 if quick else 30), 20
-    msgs = [serialize_message(m) for m in synthetic_messages(n, warm + B * blocks)]
-    op = OnlinePredictor(model, lm, OnlineConfig(paths=True))
+    op, msgs, blas = cycle_setup(n, warm + B * blocks, paths=True)
     times: dict = {"paced": [], "back_to_back": []}
     period = 1.0 / rate_hz
     print(f"paced: {n} vehicles, {B * blocks} cycles, half of them {period * 1e3:.0f} ms apart ...", flush=True)
@@ -267,9 +256,7 @@ def bench_paced(quick: bool, n: int = 200, rate_hz: float = 10.0) -> dict:
         if mode == "paced":
             time.sleep(period)
         t0 = time.perf_counter()
-        dec = decode_tracked_array(raw)
-        ans = op.update(dec.stamp, dec.batch)
-        encode_answer(ans, dec.sec, dec.nanosec, "map", "bench")
+        run_cycle(op, raw)
         if k >= warm and (mode == "paced" or (k - warm) % B >= 5):
             times[mode].append((time.perf_counter() - t0) * 1e3)
     if blas is not None:
@@ -285,15 +272,50 @@ def bench_paced(quick: bool, n: int = 200, rate_hz: float = 10.0) -> dict:
     return out
 
 
-def spin_until(node, target: float) -> None:
-    """Spin ``node`` (its callbacks run meanwhile) until time.perf_counter() reaches ``target``: the
-    end-to-end client's pacing, waits of at most 2 ms."""
+def e2e_client(cli, in_topic: str, out_topic: str, msgs: list, rate_hz: float, lat: list, on_sent=None) -> int:
+    """The end-to-end client on node ``cli``: serialized messages (sec, nanosec, bytes) published raw at
+    ``rate_hz`` on ``in_topic``; each answer on ``out_topic`` taken as bytes (raw subscription) and its
+    latency from the publish of the message with the same header stamp appended to ``lat`` [ms];
+    ``on_sent(k)`` after the k-th publish. Returns the number of messages sent (answers waited for up to 5 s
+    after the last)."""
     import rclpy
-    while True:
-        now = time.perf_counter()
-        if now >= target:
-            return
-        rclpy.spin_once(node, timeout_sec=min(0.002, target - now))
+    from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
+    sent: dict = {}
+
+    def on_answer(raw):
+        # the answer's bytes as they arrive (raw subscription): the header stamp sits right after the
+        # 4-byte CDR encapsulation; no Python deserialization of a 370 kB answer with paths in the timing
+        t = sent.get(struct.unpack_from("<iI", raw, 4))
+        if t is not None:
+            lat.append((time.perf_counter() - t) * 1e3)
+
+    sub = cli.create_subscription(VehicleIntentionArray, out_topic, on_answer, rel, raw=True)
+    pub = cli.create_publisher(TrackedVehicleArray, in_topic, rel)
+    deadline = time.time() + 30
+    while (pub.get_subscription_count() == 0 or cli.count_publishers(out_topic) == 0) and time.time() < deadline:
+        rclpy.spin_once(cli, timeout_sec=0.05)
+    period = 1.0 / rate_hz
+    t_start = time.perf_counter()
+    for k, (sec, nsec, raw) in enumerate(msgs):
+        target = t_start + k * period
+        while True:                           # spin (answers are taken meanwhile) until the next publish
+            now = time.perf_counter()
+            if now >= target:
+                break
+            rclpy.spin_once(cli, timeout_sec=min(0.002, target - now))
+        sent[(sec, nsec)] = time.perf_counter()
+        pub.publish(raw)
+        if on_sent is not None:
+            on_sent(k)
+    t_end = time.time() + 5
+    while len(lat) < len(sent) and time.time() < t_end:
+        rclpy.spin_once(cli, timeout_sec=0.05)
+    cli.destroy_subscription(sub)
+    cli.destroy_publisher(pub)
+    return len(sent)
 
 
 def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = "single_threaded") -> tuple[dict, dict]:
@@ -301,8 +323,6 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
     domain = ros_env.apply()
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from .ros.launcher import Predictor
 
@@ -312,29 +332,17 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
     params = {"input_topic": f"{ns}/in", "output_topic": f"{ns}/out", "markers_topic": f"{ns}/markers",
               "diagnostics_topic": f"{ns}/diag", "input_qos": "reliable", "input_qos_depth": 100,
               "lane_map_topic": "", "executor": executor}
-    rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
     print(f"e2e ({executor} executor): building {count} messages of {n} vehicles ...", flush=True)
     from rclpy.serialization import serialize_message
     # serialized up front: the publisher hands the bytes to DDS as a C++ tracker would, so the latency
     # is the node's (and DDS's), not the 1.5 ms rclpy spends serializing 200 vehicles in Python
     msgs = [(m.header.stamp.sec, m.header.stamp.nanosec, serialize_message(m)) for m in synthetic_messages(n, count, seed=3)]
     rclpy.init()
-    sent: dict = {}
-    lat = []
+    lat: list = []
     with Predictor(params, domain_id=domain) as node:
         node.wait_ready()
         rss0 = rss_mb(node.proc.pid)
         cli = rclpy.create_node(f"bench_client_{os.getpid()}")
-
-        def on_answer(raw):
-            # the answer's bytes as they arrive (raw subscription): the header stamp sits right after the
-            # 4-byte CDR encapsulation; no Python deserialization of a 370 kB answer with paths in the timing
-            key = struct.unpack_from("<iI", raw, 4)
-            t = sent.get(key)
-            if t is not None:
-                lat.append((time.perf_counter() - t) * 1e3)
-
-        cli.create_subscription(VehicleIntentionArray, params["output_topic"], on_answer, rel, raw=True)
         node_ms: list = []                       # the node's own callback time, from its diagnostics
 
         def on_diag(msg):
@@ -344,25 +352,16 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
                     node_ms.append((float(kv["cycle_ms_mean"]), float(kv["cycle_ms_p99"])))
 
         cli.create_subscription(DiagnosticArray, params["diagnostics_topic"], on_diag, 10)
-        pub = cli.create_publisher(TrackedVehicleArray, params["input_topic"], rel)
-        deadline = time.time() + 30
-        while (pub.get_subscription_count() == 0 or cli.count_publishers(params["output_topic"]) == 0) \
-                and time.time() < deadline:
-            rclpy.spin_once(cli, timeout_sec=0.05)
-        period = 1.0 / rate_hz
-        t_start = time.perf_counter()
         rss_warm = None
-        for k, (sec, nsec, raw) in enumerate(msgs):
-            spin_until(cli, t_start + k * period)
-            sent[(sec, nsec)] = time.perf_counter()
-            pub.publish(raw)
+
+        def on_sent(k):
+            nonlocal rss_warm
             if k == int(10 * rate_hz):
                 rss_warm = rss_mb(node.proc.pid)
             if k % int(rate_hz * 30) == 0 and k:
                 print(f"e2e: {k}/{count} sent, {len(lat)} answered, p99 so far {percentile(lat, 99):.2f} ms", flush=True)
-        t_end = time.time() + 5
-        while len(lat) < len(sent) and time.time() < t_end:
-            rclpy.spin_once(cli, timeout_sec=0.05)
+
+        n_sent = e2e_client(cli, params["input_topic"], params["output_topic"], msgs, rate_hz, lat, on_sent)
         rss_end = rss_mb(node.proc.pid)
         cli.destroy_node()
     rclpy.try_shutdown()
@@ -371,7 +370,7 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
            "measured": "publish of the serialized input -> the answer's bytes received by a raw rclpy subscription",
            "p50_ms": round(percentile(lat, 50), 3),
            "p99_ms": round(percentile(lat, 99), 3), "max_ms": round(max(lat), 3) if lat else None,
-           "sent": len(sent), "answered": len(lat), "lost": len(sent) - len(lat)}
+           "sent": n_sent, "answered": len(lat), "lost": n_sent - len(lat)}
     if node_ms:
         # inside the node (its diagnostics: input callback -> answer published, per diagnostics period): the
         # rest of the end-to-end figure is DDS, the executors and the client (scripts/e2e_floor.py: that floor)

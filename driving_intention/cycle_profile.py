@@ -98,7 +98,10 @@ class _Timers:
             setattr(owner, name, f)
 
 
-def profile_cycle(n: int = 200, cycles: int = 300, warm: int = 60, paths: bool = True, top: int = 20) -> dict:
+def cycle_setup(n: int, count: int, paths: bool = True):
+    """(predictor, messages, BLAS limit) of the node's cycle on synthetic traffic: the bundled default model
+    and the US-101 lane map, ``count`` serialized messages of ``n`` vehicles, BLAS limited to one thread as
+    the node does (``restore_original_limits()`` when done; None without threadpoolctl)."""
     from rclpy.serialization import serialize_message
 
     from .lanes import LaneMap
@@ -106,19 +109,28 @@ def profile_cycle(n: int = 200, cycles: int = 300, warm: int = 60, paths: bool =
     from .online import OnlineConfig, OnlinePredictor, limit_blas_threads
     from .paths import config_file, default_model_path
 
-    from . import cycle_profile as me
-    blas = limit_blas_threads(1)                     # as the node does
+    blas = limit_blas_threads(1)
     lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
-    model = load_model(default_model_path())
-    msgs = [serialize_message(m) for m in synthetic_messages(n, warm + 2 * cycles)]
+    op = OnlinePredictor(load_model(default_model_path()), lm, OnlineConfig(paths=paths, max_vehicles=max(2000, n)))
+    return op, [serialize_message(m) for m in synthetic_messages(n, count)], blas
+
+
+def run_cycle(op, raw) -> None:
+    """One cycle as the node runs it: the message's bytes decoded, the update, the answer's bytes (through
+    the module's `_decode` / `_encode`, which the profile's timers wrap)."""
+    from . import cycle_profile as me
+    dec = me._decode(raw)
+    ans = op.update(dec.stamp, dec.batch)
+    me._encode(ans, dec)
+
+
+def profile_cycle(n: int = 200, cycles: int = 300, warm: int = 60, paths: bool = True, top: int = 20) -> dict:
+    op, msgs, blas = cycle_setup(n, warm + 2 * cycles, paths)
 
     def run(op, batch):
         for raw in batch:
-            dec = me._decode(raw)
-            ans = op.update(dec.stamp, dec.batch)
-            me._encode(ans, dec)
+            run_cycle(op, raw)
 
-    op = OnlinePredictor(model, lm, OnlineConfig(paths=paths, max_vehicles=max(2000, n)))
     run(op, msgs[:warm])
     timers = _Timers()
     per = defaultdict(list)

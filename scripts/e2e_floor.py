@@ -15,9 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import struct
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -51,56 +49,33 @@ def echo(in_topic: str, out_topic: str, size: int, ready, domain: int) -> None:
     ex.spin()
 
 
-def run(size: int, seconds: float, n: int, domain: int, rate_hz: float = 10.0) -> dict:
+def run(size: int, seconds: float, n: int, domain: int, tag: int, rate_hz: float = 10.0) -> dict:
     import rclpy
-    from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.serialization import serialize_message
 
-    from driving_intention.bench import spin_until
+    from driving_intention.bench import e2e_client
     from driving_intention.cycle_profile import synthetic_messages
 
     count = int(seconds * rate_hz)
-    run.k = getattr(run, "k", 0) + 1
-    ns = f"/floor{mp.current_process().pid}_{run.k}"
+    ns = f"/floor{mp.current_process().pid}_{tag}"
     ctx = mp.get_context("spawn")              # a fresh interpreter: no rclpy state inherited
     ready = ctx.Event()
-    proc = ctx.Process(target=echo, args=(f"{ns}/in", f"{ns}/out", size, ready, domain),
-                                           daemon=True)
+    proc = ctx.Process(target=echo, args=(f"{ns}/in", f"{ns}/out", size, ready, domain), daemon=True)
     proc.start()
-    ready.wait(30)
-    msgs = [(m.header.stamp.sec, m.header.stamp.nanosec, serialize_message(m))
-            for m in synthetic_messages(n, count, seed=3)]
-    cli = rclpy.create_node(f"e2e_floor_client_{run.k}")
-    rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
-    sent: dict = {}
-    lat: list = []
-
-    def on_answer(raw):
-        t = sent.get(struct.unpack_from("<iI", raw, 4))
-        if t is not None:
-            lat.append((time.perf_counter() - t) * 1e3)
-
-    cli.create_subscription(VehicleIntentionArray, f"{ns}/out", on_answer, rel, raw=True)
-    pub = cli.create_publisher(TrackedVehicleArray, f"{ns}/in", rel)
-    deadline = time.time() + 30
-    while (pub.get_subscription_count() == 0 or cli.count_publishers(f"{ns}/out") == 0) and time.time() < deadline:
-        rclpy.spin_once(cli, timeout_sec=0.05)
-    period = 1.0 / rate_hz
-    t0 = time.perf_counter()
-    for k, (sec, nsec, raw) in enumerate(msgs):       # the bench's client loop
-        spin_until(cli, t0 + k * period)
-        sent[(sec, nsec)] = time.perf_counter()
-        pub.publish(raw)
-    t_end = time.time() + 5
-    while len(lat) < len(sent) and time.time() < t_end:
-        rclpy.spin_once(cli, timeout_sec=0.05)
-    cli.destroy_node()
-    proc.kill()
-    proc.join(5)
+    try:                                       # the echo spins until killed: killed whatever happens here
+        ready.wait(30)
+        msgs = [(m.header.stamp.sec, m.header.stamp.nanosec, serialize_message(m))
+                for m in synthetic_messages(n, count, seed=3)]
+        cli = rclpy.create_node(f"e2e_floor_client_{tag}")
+        lat: list = []
+        n_sent = e2e_client(cli, f"{ns}/in", f"{ns}/out", msgs, rate_hz, lat)     # the bench's client
+        cli.destroy_node()
+    finally:
+        proc.kill()
+        proc.join(5)
     a = np.asarray(lat[int(rate_hz):])                # the first second is warm-up
     return {"answer_bytes": size, "executor": "single_threaded", "vehicles": n, "input_bytes": len(msgs[0][2]),
-            "sent": len(sent), "answered": len(lat),
+            "sent": n_sent, "answered": len(lat),
             "p50_ms": round(float(np.percentile(a, 50)), 3), "p99_ms": round(float(np.percentile(a, 99)), 3),
             "max_ms": round(float(a.max()), 3)}
 
@@ -121,7 +96,7 @@ def main() -> int:
     rows = []
     for size in a.sizes:
         for _ in range(2):                      # twice: how much one run's figures move
-            r = run(size, a.seconds, a.vehicles, domain)
+            r = run(size, a.seconds, a.vehicles, domain, tag=len(rows))
             rows.append(r)
             print(f"echo  answer {size / 1000:5.0f} kB  p50 {r['p50_ms']:6.2f} ms  p99 {r['p99_ms']:6.2f} ms"
                   f"  max {r['max_ms']:6.2f} ms  ({r['answered']}/{r['sent']} answered)", flush=True)
