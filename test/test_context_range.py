@@ -113,14 +113,14 @@ def test_simulated_windows_inside_the_real_range_also_train_the_context_part():
     for k in ("ctx_lo", "ctx_hi", "ctx_mean", "ctx_scale", "fb_W", "fb_b"):
         assert np.array_equal(A[k], only_real.decision_arrays[k]), k
     v = sim.X[:, :, V]
-    n_in = int(np.all((v >= A["ctx_lo"][0]) & (v <= A["ctx_hi"][0]), axis=1).sum())
+    inside = np.all((v >= A["ctx_lo"][0]) & (v <= A["ctx_hi"][0]), axis=1)
+    n_in = int(inside.sum())
     assert 0 < n_in < len(sim)                    # the case is a real one: some inside, some out
     assert m.meta["decision_fit"]["context_windows"] == len(real) + n_in
     assert not np.array_equal(A["W"], only_real.decision_arrays["W"])
     # ... and only the simulated lane changes up to a prediction time (keep windows all)
     h_max = 1.0
     near = train(both, context_settings(**base, decision_context_sim_in_range=True, decision_context_sim_max_h=h_max))
-    inside = np.all((v >= A["ctx_lo"][0]) & (v <= A["ctx_hi"][0]), axis=1)
     far = (sim.y != KEEP) & ~(sim.h <= h_max)
     assert (inside & far).sum() > 0
     assert near.meta["decision_fit"]["context_windows"] == len(real) + int((inside & ~far).sum())
