@@ -2,7 +2,7 @@
 import glob
 import os
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = "driving_intention"
 
@@ -28,6 +28,10 @@ setup(
     ]
     + tree("config", f"share/{PACKAGE}"),
     package_data={PACKAGE: ["data/*"]},
+    # the node's wire-format loops compiled (ros/_wire.c); optional: without a C compiler the package
+    # installs and ros/cdr.py, ros/cdr_answer.py run the same loops in Python
+    ext_modules=[Extension(f"{PACKAGE}.ros._wire", ["driving_intention/ros/_wire.c"], optional=True,
+                           extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init"])],
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="driving_intention developers",

@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import importlib.util
 import platform
 import sys
 import time
@@ -49,6 +50,8 @@ DATA = Path(os.environ.get("DRIVING_INTENTION_DATA", REPO.parent / "shared" / "d
 def machine() -> dict:
     info = {"platform": platform.platform(), "python": sys.version.split()[0], "cpus": os.cpu_count(),
             "numpy": np.__version__}
+    info["wire_loops"] = ("compiled (ros/_wire.c)" if importlib.util.find_spec("driving_intention.ros._wire")
+                          else "Python (ros/_wire.c not built)")
     try:
         for line in open("/proc/cpuinfo"):
             if line.startswith("model name"):

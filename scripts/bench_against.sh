@@ -10,6 +10,8 @@ cd "$(dirname "$0")/.."
 REV=${1:?usage: scripts/bench_against.sh REV [PAIRS] [OUT_DIR]}
 PAIRS=${2:-2}
 OUT=${3:-docs/bench/against_$REV}
+mkdir -p "$OUT"
+OUT=$(cd "$OUT" && pwd)                  # absolute: the REV runs write it from the worktree
 PY=$PWD/.venv/bin/python
 WT=.cache/bench_rev
 mkdir -p "$OUT" .cache
@@ -18,7 +20,7 @@ git worktree add --detach "$WT" "$REV" >/dev/null
 trap 'git worktree remove --force "$WT" >/dev/null 2>&1 || true' EXIT
 for i in $(seq 1 "$PAIRS"); do
   (cd "$WT" && PYTHONPATH="$PWD" "$PY" -m driving_intention bench --quick --only node_cycle \
-     --json "$OLDPWD/$OUT/rev_$i.json" | grep "n=200" | sed "s/^/$REV    /" | cut -c1-140)
+     --json "$OUT/rev_$i.json" | grep "n=200" | sed "s/^/$REV    /" | cut -c1-140)
   "$PY" -m driving_intention bench --quick --only node_cycle --json "$OUT/head_$i.json" \
     | grep "n=200" | sed "s/^/checkout   /" | cut -c1-140
 done

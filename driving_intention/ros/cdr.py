@@ -18,6 +18,9 @@ that are not UTF-8, a buffer too short for what it announces): the caller then f
 reads the message or raises, so a malformed message is refused exactly as before. One case is
 refused here directly (`MalformedMessage`): a vehicle count that the bytes cannot hold. A test
 checks that both paths give the same result on arbitrary messages.
+
+The loop over the vehicles runs compiled when the optional extension ros/_wire.c was built (setup.py),
+in Python otherwise; the two give the same result (test/test_wire.py).
 """
 from __future__ import annotations
 
@@ -39,6 +42,17 @@ _TAIL_BYTES = 3 * 4                        # float32 length, width, existence_pr
 _MIN_VEHICLE_BYTES = 4 + 1 + _POSE_BYTES + 1 + _TWIST_BYTES + _TAIL_BYTES
 # from a vehicle's (8-aligned) pose to its end: pose, has_twist, padding to 8, twist, tail
 _VEHICLE_REST = ((((_POSE_BYTES + 1 + 7) & ~7) + _TWIST_BYTES + 3) & ~3) + _TAIL_BYTES
+
+
+try:
+    from . import _wire                    # the compiled per-vehicle loops (optional)
+except ImportError:                        # pragma: no cover - a build without a C compiler
+    _wire = None
+
+
+def compiled() -> bool:
+    """Whether the wire format's per-vehicle loops run compiled (ros/_wire.c)."""
+    return _wire is not None
 
 
 class MalformedMessage(ValueError):
@@ -75,6 +89,33 @@ def _string(buf: bytes, o: int, end: int):
         return None
 
 
+def _vehicle_ids(buf: bytes, o: int, n: int, end: int):
+    """(ids, pose offsets, offset after the vehicles) of the n vehicles from relative offset o, or
+    (None, None, o) for anything rclpy should read (the loop of ros/_wire.c, in Python)."""
+    ids = [None] * n
+    at = [0] * n                            # each vehicle's pose offset; the rest follows from it
+    unpack, base = _U32.unpack_from, _BASE
+    for i in range(n):                      # _string, inlined: the id, then the fixed-size rest
+        o = (o + 3) & ~3
+        if base + o + 4 > end:
+            return None, None, o
+        (m,) = unpack(buf, base + o)
+        o += 4
+        if m == 0 or base + o + m > end:
+            return None, None, o
+        raw = buf[base + o:base + o + m]
+        if raw.find(b"\x00") != m - 1:
+            return None, None, o
+        try:
+            ids[i] = raw[:-1].decode("utf-8")
+        except UnicodeDecodeError:
+            return None, None, o
+        o = (o + m + 7) & ~7
+        at[i] = o
+        o += _VEHICLE_REST
+    return ids, np.array(at, dtype=np.int64), o
+
+
 def decode_tracked_array(buf) -> Decoded | None:
     """The stamp, frame and vehicles of a serialized TrackedVehicleArray; None = use rclpy instead."""
     if not isinstance(buf, bytes):
@@ -95,28 +136,16 @@ def decode_tracked_array(buf) -> Decoded | None:
     if n * _MIN_VEHICLE_BYTES > end - _BASE - o:
         # more vehicles than the bytes can hold: malformed for certain, and not worth an allocation
         raise MalformedMessage(f"TrackedVehicleArray announces {n} vehicles in {end} bytes")
-    ids = [None] * n
-    at = [0] * n                            # each vehicle's pose offset; the rest follows from it
-    unpack, base = _U32.unpack_from, _BASE
-    for i in range(n):                      # _string, inlined: the id, then the fixed-size rest
-        o = (o + 3) & ~3
-        if base + o + 4 > end:
+    if _wire is not None:
+        got = _wire.vehicle_ids(buf, o, n)
+        if got is None:
             return None
-        (m,) = unpack(buf, base + o)
-        o += 4
-        if m == 0 or base + o + m > end:
+        ids, at, o = got
+        pose_at = np.frombuffer(at, dtype=np.int64)
+    else:
+        ids, pose_at, o = _vehicle_ids(buf, o, n, end)
+        if ids is None:
             return None
-        raw = buf[base + o:base + o + m]
-        if raw.find(b"\x00") != m - 1:
-            return None
-        try:
-            ids[i] = raw[:-1].decode("utf-8")
-        except UnicodeDecodeError:
-            return None
-        o = (o + m + 7) & ~7
-        at[i] = o
-        o += _VEHICLE_REST
-    pose_at = np.array(at, dtype=np.int64)
     flag_at = pose_at + _POSE_BYTES
     twist_at = (flag_at + 1 + 7) & ~7
     tail_at = (twist_at + _TWIST_BYTES + 3) & ~3

@@ -8,7 +8,9 @@ writes it): a 4-byte encapsulation header, then the fields in order, each aligne
 relative to the end of that header; strings are a uint32 length counting a trailing NUL, then the
 bytes; padding is written as zeros. A test checks the bytes equal rclpy's ``serialize_message`` of the
 same answer built through convert.answer_to_msg, on arbitrary answers, except for the padding bytes
-(which rclpy leaves uninitialised) (test/test_cdr_answer.py).
+(which rclpy leaves uninitialised) (test/test_cdr_answer.py). The loop over the vehicles runs compiled
+when the optional extension ros/_wire.c was built (setup.py), in Python otherwise: the same bytes
+(test/test_wire.py).
 """
 from __future__ import annotations
 
@@ -16,6 +18,11 @@ import math
 import struct
 
 import numpy as np
+
+try:
+    from . import _wire                    # the compiled per-vehicle loops (optional)
+except ImportError:                        # pragma: no cover - a build without a C compiler
+    _wire = None
 
 _HEAD = b"\x00\x01\x00\x00"              # CDR little endian, no options
 _I32U32 = struct.Struct("<iI")
@@ -107,8 +114,8 @@ class _Tails:
         u8 = ranked.view(np.uint8)             # (N, 3, 24 + 56 k): the A block of every (vehicle, rank)
         self._heads(u8, paths.order, pprob[np.arange(N)[:, None], paths.order], paths, k)
         self.a = memoryview(u8.reshape(-1))    # slices of it do not copy
-        self.a_at = range(0, 3 * self.la * N, 3 * self.la)
-        self.count = np.asarray(paths.count, np.int64).tolist()
+        self.a_at = np.arange(0, 3 * self.la * N, 3 * self.la, dtype=np.int64)
+        self.count = np.ascontiguousarray(paths.count, np.int64)
         self.heads = _tail_heads(ttlc, paths.count)
 
     @staticmethod
@@ -131,7 +138,7 @@ def _tail_heads(ttlc, count) -> memoryview:
     return memoryview(heads.reshape(-1))
 
 
-def _entries(parts: list, n: int, ans, keep: list, prob, ll, end: bytes, ttlc, paths, pprob) -> None:
+def _entries(parts: list, n: int, ans, keep: np.ndarray, prob, ll, end: bytes, ttlc, paths, pprob) -> None:
     """The VehicleIntention entries ``keep`` of an answer, appended to ``parts`` from offset n (4-aligned):
     the fixed-size middle of every entry (probabilities, log-likelihoods, window end, step counts) in two
     numpy layouts (entry at 0 or 4 modulo 8), strings as cached chunks, the tails from `_Tails`."""
@@ -143,19 +150,26 @@ def _entries(parts: list, n: int, ans, keep: list, prob, ll, end: bytes, ttlc, p
     mid[:, 48] = 9
     mid[:, 49] = ans.steps_observed
     mid[:, 50] = ans.steps_interpolated
-    ma = memoryview(mid.reshape(-1))
-    mb = memoryview(np.ascontiguousarray(np.delete(mid, np.s_[12:16], axis=1)).reshape(-1))  # 4 mod 8
     if paths is not None and paths.k:
         tails = _Tails(paths, pprob, ttlc)
     else:                                      # no paths, or paths without poses (20 bytes each, below)
         heads = _tail_heads(ttlc, None if paths is None else paths.count)
         tails = None
+    if _wire is not None and (paths is None or tails is not None):      # the loop below, compiled
+        parts.append(_wire.entries(
+            n, keep, list(ans.ids), np.ascontiguousarray(ans.status, np.int64),
+            list(map(str, ans.reason)), np.ascontiguousarray(ans.intention, np.int64), mid,
+            list(map(str, ans.lane_id)), heads if tails is None else tails.heads,
+            None if tails is None else (tails.a, tails.a_at, tails.count, tails.la)))
+        return
+    ma = memoryview(mid.reshape(-1))
+    mb = memoryview(np.ascontiguousarray(np.delete(mid, np.s_[12:16], axis=1)).reshape(-1))  # 4 mod 8
     status, intention = ans.status.tolist(), ans.intention.tolist()
     reason, lane_id, ids = ans.reason, ans.lane_id, ans.ids
     chunk, append, sri, chunks = _chunk, parts.append, _SRI, _CHUNKS
     if tails is not None:                      # the tails' pieces as locals (the loop's hot part)
-        t_heads, t_a, t_at, t_count, la = tails.heads, tails.a, tails.a_at, tails.count, tails.la
-    for i in keep:
+        t_heads, t_a, t_at, t_count, la = tails.heads, tails.a, tails.a_at.tolist(), tails.count.tolist(), tails.la
+    for i in keep.tolist():
         c = chunks.get((ids[i], False)) or chunk(ids[i], False)
         append(c)
         n += len(c)
@@ -203,6 +217,19 @@ def _entries(parts: list, n: int, ans, keep: list, prob, ll, end: bytes, ttlc, p
                 n += 20
 
 
+def _first_ids(ids) -> np.ndarray:
+    """The indices (int64) of the ids that get an entry: each non-empty string id's first occurrence."""
+    if _wire is not None:
+        return np.frombuffer(_wire.first_ids(list(ids)), np.int64)
+    keep = []
+    seen = set()
+    for i, vid in enumerate(ids):
+        if isinstance(vid, str) and vid != "" and vid not in seen:
+            seen.add(vid)
+            keep.append(i)
+    return np.array(keep, dtype=np.int64)
+
+
 def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pads: list | None = None) -> bytes:
     """The serialized VehicleIntentionArray of an online.Answer (header stamp sec / nanosec, frame_id):
     one entry per identifiable vehicle, the first of an id, like convert.answer_to_msg. ``pads`` (a
@@ -213,12 +240,7 @@ def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pad
     w.string(model_id)
     we = getattr(ans, "window_end", math.nan)
     end = _I32U32.pack(sec, nanosec) if not math.isfinite(we) else _I32U32.pack(*_stamp(we))
-    keep = []
-    seen = set()
-    for i, vid in enumerate(ans.ids):
-        if isinstance(vid, str) and vid != "" and vid not in seen:
-            seen.add(vid)
-            keep.append(i)
+    keep = _first_ids(ans.ids)
     w.u32(len(keep))
     with np.errstate(over="ignore", invalid="ignore"):
         prob = ans.prob.astype(np.float32)
@@ -240,7 +262,7 @@ def encode_answer(ans, sec: int, nanosec: int, frame_id: str, model_id: str, pad
     intention = ans.intention.tolist()
     obs = ans.steps_observed.tolist()
     interp = ans.steps_interpolated.tolist()
-    for i in keep:
+    for i in keep.tolist():
         w.string(ans.ids[i])
         parts.append(bytes((status[i],)))
         w.n += 1

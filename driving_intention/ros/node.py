@@ -250,6 +250,10 @@ class PredictorShell:
         self.get_logger().info(f"model inputs: {mon.ranges.describe()}" if mon.active else
                                "model inputs: the model file records no training ranges; out-of-range input "
                                "cannot be reported (retrain it to record them)")
+        if not cdr.compiled():
+            self.get_logger().warning("the wire format's compiled loops (ros/_wire.c) are not built: messages are "
+                                      "read and answers written by the Python loops (same bytes, slower; "
+                                      "reinstall with a C compiler)")
         # the last start-up line: whoever waits for it finds every earlier one in the log
         self.get_logger().info(
             f"predictor ready: model {self.model_id} ({self.model.kind}, {self.model.feature_set}), lane map "

@@ -1,0 +1,99 @@
+#!/usr/bin/env python3
+"""Instructions per node cycle, counted by valgrind (callgrind): a speed figure this VM's drift cannot move.
+
+Wall-clock figures of the cycle move by 20-40 % within minutes on this shared 2-core VM (docs/performance.md);
+an instruction count is the same on every run of the same code and input. The cycle is the one of
+`bench node_cycle` and `bench --profile` (cycle_profile.run_cycle: the message's bytes decoded, the
+update with paths, the answer's bytes) on the same synthetic messages. Two runs under callgrind -- set-up
+plus W cycles, set-up plus W + M cycles -- and the difference over M is the count per cycle (set-up,
+imports and warm-up cancel). With ``--rev REV`` the same is counted for a git revision checked out as a
+worktree (the same .venv; its package first on PYTHONPATH), side by side:
+
+    .venv/bin/python scripts/cycle_instructions.py [--vehicles 200] [--warm 20] [--cycles 20] [--rev REV]
+
+Instructions are not time (a cache miss costs no instruction), so the figure ranks code paths; the
+wall-clock benchmarks still say what a cycle takes. A few minutes per revision (valgrind runs Python
+about 50x slower). Loopback only: the child applies ros_env (it serializes messages with rclpy; no
+ROS context is started).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def child(n: int, warm: int, run: int, cycles: int) -> None:
+    sys.path.insert(0, os.environ.get("CYCLE_PACKAGE_ROOT", str(REPO)))
+    from driving_intention import ros_env
+    ros_env.apply()
+    from driving_intention.cycle_profile import cycle_setup, run_cycle
+    op, msgs, _ = cycle_setup(n, warm + cycles)            # the same messages in both runs
+    for raw in msgs[:run]:
+        run_cycle(op, raw)
+
+
+def count(root: Path, n: int, warm: int, run: int, cycles: int) -> int:
+    """Total instructions of a child run under callgrind (set-up + ``run`` cycles)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "callgrind.out"
+        env = dict(os.environ, PYTHONHASHSEED="0", CYCLE_PACKAGE_ROOT=str(root), OPENBLAS_NUM_THREADS="1",
+                   PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", "--dump-instr=no",
+               sys.executable, str(Path(__file__).resolve()), "--child", str(n), str(warm), str(run), str(cycles)]
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        if p.returncode != 0:
+            raise SystemExit(f"valgrind run failed ({p.returncode}):\n{p.stderr[-3000:]}")
+        for line in out.read_text().splitlines():
+            if line.startswith(("summary:", "totals:")):
+                return int(line.split()[1])
+    raise SystemExit("no instruction total in callgrind's output")
+
+
+def per_cycle(root: Path, n: int, warm: int, cycles: int) -> float:
+    a = count(root, n, warm, warm, cycles)
+    b = count(root, n, warm, warm + cycles, cycles)
+    return (b - a) / cycles
+
+
+def main() -> int:
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        child(*map(int, sys.argv[2:6]))
+        return 0
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--vehicles", type=int, default=200)
+    ap.add_argument("--warm", type=int, default=20)
+    ap.add_argument("--cycles", type=int, default=20)
+    ap.add_argument("--rev", help="also count this git revision (a worktree under .cache/instr_rev)")
+    ap.add_argument("--json", help="write the figures here")
+    a = ap.parse_args()
+    rows = {}
+    wt = REPO / ".cache" / "instr_rev"
+    try:
+        if a.rev:
+            subprocess.run(["git", "worktree", "remove", "--force", str(wt)], cwd=REPO, capture_output=True)
+            subprocess.run(["git", "worktree", "add", "--detach", str(wt), a.rev], cwd=REPO, check=True,
+                           capture_output=True)
+            rows[a.rev] = per_cycle(wt, a.vehicles, a.warm, a.cycles)
+            print(f"{a.rev:<12} {rows[a.rev] / 1e6:8.2f} M instructions per cycle ({a.vehicles} vehicles, paths on)")
+        rows["checkout"] = per_cycle(REPO, a.vehicles, a.warm, a.cycles)
+        print(f"{'checkout':<12} {rows['checkout'] / 1e6:8.2f} M instructions per cycle ({a.vehicles} vehicles, paths on)")
+    finally:
+        if a.rev:
+            subprocess.run(["git", "worktree", "remove", "--force", str(wt)], cwd=REPO, capture_output=True)
+    if a.rev:
+        print(f"ratio checkout / {a.rev}: {rows['checkout'] / rows[a.rev]:.3f}")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"vehicles": a.vehicles, "warm": a.warm, "cycles": a.cycles,
+                                            "instructions_per_cycle": rows}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
