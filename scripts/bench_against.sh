@@ -2,7 +2,7 @@
 # The node-cycle benchmark of this checkout against an earlier commit, run alternately on the same
 # machine (the VM's speed drifts by 20-40 % within minutes: runs one after the other in pairs):
 #   scripts/bench_against.sh REV [PAIRS] [OUT_DIR]
-# REV is checked out as a git worktree under .cache/bench_rev (the same .venv runs both: PYTHONPATH
+# REV is checked out as a git worktree under .cache/bench_rev (scripts/worktree_at.sh; the same .venv runs both: PYTHONPATH
 # puts REV's package first). Each run: `bench --quick --only node_cycle`; the JSON of every run goes to
 # OUT_DIR (default docs/bench/against_REV), the 200-vehicle lines are printed.
 set -euo pipefail
@@ -15,8 +15,7 @@ OUT=$(cd "$OUT" && pwd)                  # absolute: the REV runs write it from 
 PY=$PWD/.venv/bin/python
 WT=.cache/bench_rev
 mkdir -p "$OUT" .cache
-git worktree remove --force "$WT" >/dev/null 2>&1 || rm -rf "$WT"
-git worktree add --detach "$WT" "$REV" >/dev/null
+scripts/worktree_at.sh "$REV" "$WT"      # REV's C extension built in place, as this checkout's
 trap 'git worktree remove --force "$WT" >/dev/null 2>&1 || true' EXIT
 for i in $(seq 1 "$PAIRS"); do
   (cd "$WT" && PYTHONPATH="$PWD" "$PY" -m driving_intention bench --quick --only node_cycle \

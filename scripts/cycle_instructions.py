@@ -7,7 +7,8 @@ an instruction count is the same on every run of the same code and input. The cy
 update with paths, the answer's bytes) on the same synthetic messages. Two runs under callgrind -- set-up
 plus W cycles, set-up plus W + M cycles -- and the difference over M is the count per cycle (set-up,
 imports and warm-up cancel). With ``--rev REV`` the same is counted for a git revision checked out as a
-worktree (the same .venv; its package first on PYTHONPATH), side by side:
+worktree (scripts/worktree_at.sh: its C extension built in place; the same .venv, its package first on
+PYTHONPATH), side by side:
 
     .venv/bin/python scripts/cycle_instructions.py [--vehicles 200] [--warm 20] [--cycles 20] [--rev REV]
 
@@ -77,9 +78,7 @@ def main() -> int:
     wt = REPO / ".cache" / "instr_rev"
     try:
         if a.rev:
-            subprocess.run(["git", "worktree", "remove", "--force", str(wt)], cwd=REPO, capture_output=True)
-            subprocess.run(["git", "worktree", "add", "--detach", str(wt), a.rev], cwd=REPO, check=True,
-                           capture_output=True)
+            subprocess.run([str(REPO / "scripts" / "worktree_at.sh"), a.rev, str(wt)], cwd=REPO, check=True)
             rows[a.rev] = per_cycle(wt, a.vehicles, a.warm, a.cycles)
             print(f"{a.rev:<12} {rows[a.rev] / 1e6:8.2f} M instructions per cycle ({a.vehicles} vehicles, paths on)")
         rows["checkout"] = per_cycle(REPO, a.vehicles, a.warm, a.cycles)
