@@ -438,13 +438,14 @@ class LaneMap:
         c1 = 0.5 * (self.q_l1 + self.q_r1)
         self.q_c0 = c0
         self.q_dir = np.arctan2(c1[:, 1] - c0[:, 1], c1[:, 0] - c0[:, 0])
-        # unit vectors and lengths of the four edges (CCW: R0->R1->L1->L0->R0)
+        # the four edges (CCW: R0->R1->L1->L0->R0) of every quad as one table (Q, 4, [a_x a_y e_x e_y |e|]):
+        # start point, edge vector and length; one gather per query point in locate
         def edge(a, b):
             e = b - a
-            n = np.hypot(e[:, 0], e[:, 1])
-            return a, e, np.maximum(n, 1e-9)
-        self._edges = [edge(self.q_r0, self.q_r1), edge(self.q_r1, self.q_l1),
-                       edge(self.q_l1, self.q_l0), edge(self.q_l0, self.q_r0)]
+            return np.column_stack([a, e, np.maximum(np.hypot(e[:, 0], e[:, 1]), 1e-9)])
+        self._edge_tab = np.stack([edge(self.q_r0, self.q_r1), edge(self.q_r1, self.q_l1),
+                                   edge(self.q_l1, self.q_l0), edge(self.q_l0, self.q_r0)], axis=1)
+        self.q_cos, self.q_sin = np.cos(self.q_dir), np.sin(self.q_dir)
 
     def _build_grid(self, cell: float) -> None:
         pts = np.stack([self.q_l0, self.q_l1, self.q_r0, self.q_r1], axis=1)  # (Q,4,2)
@@ -546,16 +547,14 @@ class LaneMap:
         cand = self._cell_table[row]                            # (N, K)
         valid = cand >= 0
         q = np.where(valid, cand, 0)
-        px = x[:, None]
-        py = y[:, None]
-        # signed distances to the four edges (positive inside; NaN for the points off the grid)
-        dist = []
+        px = x[:, None, None]
+        py = y[:, None, None]
+        # signed distances to the four edges (positive inside; NaN for the points off the grid): (N, K, 4)
+        et = self._edge_tab.take(q, axis=0)                    # (N, K, 4, 5)
         with np.errstate(invalid="ignore"):
-            for a, e, norm in self._edges:
-                c = _cross(e[q, 0], e[q, 1], px - a[q, 0], py - a[q, 1]) / norm[q]
-                dist.append(c)
-        d_right, d_end, d_left, d_start = dist
-        outside = np.maximum.reduce([np.maximum(-d, 0.0) for d in dist])
+            dist = _cross(et[..., 2], et[..., 3], px - et[..., 0], py - et[..., 1]) / et[..., 4]
+        d_right, d_left = dist[..., 0], dist[..., 2]
+        outside = np.maximum(-dist, 0.0).max(axis=2)
         outside = np.where(valid, outside, np.inf)
         centrality = np.minimum(d_left, d_right)
         # rank: smallest outside distance first, then most central
@@ -570,7 +569,7 @@ class LaneMap:
         out.d2[ok] = d_right[rows, best][ok]
         out.direction[ok] = self.q_dir[qb[ok]]
         c0 = self.q_c0[qb]
-        along = (x - c0[:, 0]) * np.cos(self.q_dir[qb]) + (y - c0[:, 1]) * np.sin(self.q_dir[qb])
+        along = (x - c0[:, 0]) * self.q_cos[qb] + (y - c0[:, 1]) * self.q_sin[qb]
         out.s[ok] = (self.q_s0[qb] + along)[ok]
         return out
 

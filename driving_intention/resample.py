@@ -72,12 +72,13 @@ def states_at(t: np.ndarray, vals: np.ndarray, q: np.ndarray, smooth_s: float, m
     s = q[:, None] - sub_dt * np.arange(n)[None, :]                       # (P, n) sub-times
     # index of the last observation at or before each sub-time (within TIME_EPS), -1 = none
     left = (t[:, None, :] <= s[:, :, None] + TIME_EPS).sum(axis=2) - 1    # (P, n)
-    rowi = np.arange(P)[:, None]
-    li = np.maximum(left, 0)
-    ri = np.minimum(left + 1, K - 1)
-    tl = np.where(left >= 0, t[rowi, li], -np.inf)
+    base = (np.arange(P) * K)[:, None]                                   # flat places: one take per array
+    li = base + np.maximum(left, 0)
+    ri = base + np.minimum(left + 1, K - 1)
+    tf = t.ravel()
+    tl = np.where(left >= 0, tf.take(li), -np.inf)
     has_r = (left + 1 <= K - 1)
-    tr = np.where(has_r, t[rowi, ri], np.inf)
+    tr = np.where(has_r, tf.take(ri), np.inf)
     has_l = np.isfinite(tl)
     has_r &= np.isfinite(tr)
     exact = has_l & (s - tl <= TIME_EPS)
@@ -89,8 +90,9 @@ def states_at(t: np.ndarray, vals: np.ndarray, q: np.ndarray, smooth_s: float, m
     back = ~has_l & has_r & (np.arange(n)[None, :] == 0) & (tr - s <= max_extrapolation_s + TIME_EPS) & \
         (tr - s > TIME_EPS)
     avail = exact | interp | extrap | back
-    vl = vals[rowi, li]                                                   # (P, n, 5)
-    vr = vals[rowi, ri]
+    vf = np.asarray(vals).reshape(P * K, -1)
+    vl = vf.take(li, axis=0)                                              # (P, n, 5)
+    vr = vf.take(ri, axis=0)
     # before the first observation: the value of the first observation (moved back below)
     vl = np.where((~has_l & has_r)[:, :, None], vr, vl)
     with np.errstate(invalid="ignore", divide="ignore"):

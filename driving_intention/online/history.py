@@ -116,9 +116,8 @@ class VehicleHistory:
         or the ``last`` L."""
         K = self.K
         L = K if last is None else min(int(last), K)
-        cols = self.head[slots][:, None] + np.arange(K - L, K)
-        rows = slots[:, None]
-        return self.obs_t[rows, cols], self.obs_v[rows, cols]
+        f = (slots * (2 * K) + self.head[slots])[:, None] + np.arange(K - L, K)   # flat places in (cap, 2K)
+        return self.obs_t.reshape(-1).take(f), self.obs_v.reshape(-1, self.obs_v.shape[-1]).take(f, axis=0)
 
     def times(self, slot: int) -> np.ndarray:
         """One vehicle's K observation times, oldest first (a view)."""
@@ -215,17 +214,20 @@ class VehicleHistory:
 
     def store(self, slots: np.ndarray, k: np.ndarray, st: States, rows: np.ndarray, logb: np.ndarray,
               lane: np.ndarray, final: np.ndarray) -> None:
-        p = k % self.R
-        self.ck[slots, p] = k
-        self.cfinal[slots, p] = final
-        self.csrc[slots, p] = self.newest[slots]
-        self.ccov[slots, p] = st.covered
-        self.cexact[slots, p] = st.exact
-        self.cextrap[slots, p] = st.extrapolated
-        self.crows[slots, p] = rows
-        self.clogb[slots, p] = logb
-        self.cfin[slots, p] = np.isfinite(logb.reshape(len(logb), -1).sum(axis=1))   # finite sum: all finite
-        self.clane[slots, p] = lane
+        f = slots * self.R + k % self.R               # flat ring places: one index array per write
+
+        def put(a, v):
+            a.reshape((-1,) + a.shape[2:])[f] = v
+        put(self.ck, k)
+        put(self.cfinal, final)
+        put(self.csrc, self.newest[slots])
+        put(self.ccov, st.covered)
+        put(self.cexact, st.exact)
+        put(self.cextrap, st.extrapolated)
+        put(self.crows, rows)
+        put(self.clogb, logb)
+        put(self.cfin, np.isfinite(logb.reshape(len(logb), -1).sum(axis=1)))   # finite sum: all finite
+        put(self.clane, lane)
 
     def gather(self, slots: np.ndarray, k: np.ndarray):
         """The window entries (N, W, ...) of grid indices k (N, W): covered, exact, extrapolated, feature

@@ -241,7 +241,6 @@ class OnlinePredictor:
             batch = batch.subset(keep)
             valid, reasons = valid[keep], [reasons[i] for i in keep]
         n = len(batch)
-        ans = self._blank(stamp, batch.ids, reasons)
         acc = np.flatnonzero(valid)
         if acc.size:
             self._recency = TIME_EPS
@@ -249,10 +248,17 @@ class OnlinePredictor:
                 part = self._answer(stamp, acc_slots)
             finally:
                 self._recency = None
-            _fill(ans, acc, part)
-            ans.x[acc], ans.y[acc], ans.heading[acc] = batch.x[acc], batch.y[acc], batch.heading[acc]
-            ans.window_end = part.window_end
+            if acc.size == n:            # the usual message, every vehicle accepted: the part is the answer
+                ans = part               # (its reasons are those of the accepted vehicles, as below)
+                ans.ids = list(batch.ids)
+                ans.x, ans.y, ans.heading = (np.array(a, dtype=np.float64) for a in (batch.x, batch.y, batch.heading))
+            else:
+                ans = self._blank(stamp, batch.ids, reasons)
+                _fill(ans, acc, part)
+                ans.x[acc], ans.y[acc], ans.heading[acc] = batch.x[acc], batch.y[acc], batch.heading[acc]
+                ans.window_end = part.window_end
         else:
+            ans = self._blank(stamp, batch.ids, reasons)
             ans.window_end = self._grid_time(stamp)
         assert len(ans.ids) == n
         self._add_paths(ans, batch.speed)
@@ -559,9 +565,11 @@ class OnlinePredictor:
         last = W - 1 - np.argmax(cov[:, ::-1], axis=1)
         any_c = cov.any(axis=1)
         any_p = present.any(axis=1)
-        lane = np.where(any_c, lane_w[np.arange(N), last], -1)
+        row0 = np.arange(N) * W                        # flat places of the windows' steps in lane_w
+        lane_f = lane_w.reshape(-1)
+        lane = np.where(any_c, lane_f.take(row0 + last), -1)
         first = np.argmax(present, axis=1)
-        first_lane = np.where(any_p, lane_w[np.arange(N), first], -1).astype(np.int64)
+        first_lane = np.where(any_p, lane_f.take(row0 + first), -1).astype(np.int64)
         on_map = lane >= 0
         lm = self.lane_map
         fl_ok = first_lane >= 0
@@ -571,24 +579,30 @@ class OnlinePredictor:
         hr = ~on_map | lm.has_right[np.maximum(lane, 0)] | (fl_ok & lm.has_right[np.maximum(first_lane, 0)])
         enough = (n_cov >= cfg.min_covered_steps) & newest_ok
         score = enough & on_map
-        ll = np.full((N, 3), np.nan)
-        prob = np.full((N, 3), np.nan)
-        ttlc = np.full(N, np.nan)
         read = None                                    # the decision read its context (v) for these
-        if score.any():
-            every = bool(score.all())                  # (then no copies of the windows' arrays)
+        every = N > 0 and bool(score.all())            # (then no copies of the windows' arrays)
+        if every or score.any():
             sel = slice(None) if every else score
             rows_s = None
             if self._context:
                 rows_s = rows_w[sel].copy()
                 rows_s[~present[sel]] = np.nan
             ex: dict = {}
-            ll[sel], prob[sel], _ = self.scorer.decide_logb(logb_w[sel], present[sel], hl[sel], hr[sel],
-                                                            rows=rows_s, extra=ex, finite=True)
-            ttlc[sel] = ex["ttlc"]
-            if ex.get("context_read") is not None:
-                read = np.zeros(N, dtype=bool)
-                read[sel] = ex["context_read"]
+            d_ll, d_prob, _ = self.scorer.decide_logb(logb_w[sel], present[sel], hl[sel], hr[sel],
+                                                      rows=rows_s, extra=ex, finite=True)
+            read = ex.get("context_read")
+        if every:                                      # the decision's arrays are the answer's
+            ll, prob, ttlc = d_ll, d_prob, np.asarray(ex["ttlc"], dtype=np.float64)
+        else:
+            ll = np.full((N, 3), np.nan)
+            prob = np.full((N, 3), np.nan)
+            ttlc = np.full(N, np.nan)
+            if score.any():
+                ll[sel], prob[sel], ttlc[sel] = d_ll, d_prob, ex["ttlc"]
+                if read is not None:
+                    read_all = np.zeros(N, dtype=bool)
+                    read_all[sel] = read
+                    read = read_all
         if self._prior_weight is not None:
             prob = prob * self._prior_weight[None, :]
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -598,9 +612,10 @@ class OnlinePredictor:
         status = np.where(cov[:, -1] & ~on_map, STATUS_OFF_MAP,
                           np.where(good, STATUS_OK, STATUS_INSUFFICIENT_HISTORY))
         best = self._intention(slots, prob, good)
-        prob[~good] = np.nan
-        ll[~good] = np.nan
-        ttlc[~good] = np.nan
+        if not good.all():
+            prob[~good] = np.nan
+            ll[~good] = np.nan
+            ttlc[~good] = np.nan
         reason = [""] * N
         for j in np.flatnonzero(status != STATUS_OK).tolist():
             if status[j] == STATUS_OFF_MAP:
@@ -630,13 +645,18 @@ class OnlinePredictor:
 
     def _intention(self, slots, prob, good) -> np.ndarray:
         H = self.history
-        best = np.where(good, np.argmax(np.where(good[:, None], np.nan_to_num(prob, nan=-1.0), 0.0), axis=1), UNKNOWN)
+        every = bool(good.all())
+        # (a good row's probabilities are finite; the others answer UNKNOWN whatever argmax says)
+        am = np.argmax(prob if every else np.where(good[:, None], prob, 0.0), axis=1)
+        best = am if every else np.where(good, am, UNKNOWN)
         h = self.cfg.hysteresis
         if h > 0:
             prev = H.prev_int[slots].astype(np.int64)
             has = good & (prev != UNKNOWN)
-            pp = np.where(has, prob[np.arange(len(prob)), np.where(has, prev, 0)], 0.0)
-            pb = np.where(good, prob[np.arange(len(prob)), np.where(good, best, 0)], 0.0)
+            pf = prob.reshape(-1)
+            row3 = np.arange(len(prob)) * 3
+            pp = np.where(has, pf.take(row3 + np.where(has, prev, 0)), 0.0)
+            pb = np.where(good, pf.take(row3 + am), 0.0)
             stay = has & (pb - pp < h)
             best = np.where(stay, prev, best)
         H.prev_int[slots] = np.where(good, best, H.prev_int[slots])
