@@ -4,7 +4,9 @@ decision's context range (decision_context_range) for a gated model.
 A gated model's two parts do not depend on the bound: the v-reading part trains on the real windows
 (decision_context_real), the fallback on all windows. So one training (one CV) gives both parts'
 probabilities for every window, and any bound is scored exactly by choosing, window by window, the
-part the runtime would choose (every step's v within [lo, bound]). Scored on
+part the runtime would choose (every step's v within [lo, bound]); likewise any blend of the two parts'
+probabilities inside the range (BLENDS: the weight of the v-reading part; fold means for the CV sets).
+Scored on
   (a) the shared per-vehicle CSV set and (b) the CommonRoad set: 5-fold CV, pooled out of fold, the
       simulated corpus in every training fold (as scripts/cross_domain.sh's cv --train-extra);
   (c) the unseen simulated roads: the model trained on both NGSIM sets + the corpus.
@@ -34,6 +36,7 @@ from driving_intention.samples import fold_of
 
 D = Path("../shared/data")
 BOUNDS = (8.0, 10.0, 12.0, 14.0, 15.0, 16.0, 17.0, 18.0, 19.0, None)     # None: the model's own
+BLENDS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.3)   # weight of the v-reading part inside the range (1: the default)
 
 
 def _parts(model):
@@ -73,7 +76,7 @@ def main() -> int:
     ex.group = np.array([f"extra:{g}" for g in ex.group], dtype=object)
     ex_ac.group = np.array([f"extra:{g}" for g in ex_ac.group], dtype=object)
     extra = training_set(ex, s, ex_ac)
-    sets = {}
+    sets, folds = {}, {}
     for name in ("vehicles", "commonroad"):
         smp, _, ac = load_samples([D / f"ngsim_us101_{name}"], s.feature_set, s.region_params(), s.smooth_s,
                                   after_change=True, progress=False)
@@ -83,6 +86,7 @@ def main() -> int:
             te = fold == k
             p2[te] = _both(train(training_set(smp.subset(~te), s, ac, extra), s), smp.subset(te))
         sets[name] = (smp, p2)
+        folds[name] = fold
     test, _ = load_samples([a.test], s.feature_set, s.region_params(), s.smooth_s, progress=False)
     sets["sim_test"] = (test, _both(model, test))
     out = {"model": str(a.model), "settings": a.set, "lo": lo, "bounds": {}}
@@ -109,6 +113,21 @@ def main() -> int:
                for i, part in enumerate(("context", "fallback"))},
             "windows_within_range": int(ins.sum()), "windows": int(len(smp))}
         print(name, out["parts"][name])
+    # inside the range, a blend of the two parts' probabilities instead of the v-reading part alone
+    for w in BLENDS:
+        row = {}
+        for name, (smp, p2) in sets.items():
+            ins = _inside(smp, lo, own_hi)
+            p = np.where(ins[:, None], w * p2[:, 0] + (1.0 - w) * p2[:, 1], p2[:, 1])
+            row[name] = {"macro_f1": [round(x, 4) for x in report(smp, p)["macro_f1"]]}
+            if name in folds:             # fold means, as EVALUATION.md's CV figures
+                f = folds[name]
+                per = [[np.nan if x is None else x for x in report(smp.subset(f == k), p[f == k])["macro_f1"]]
+                       for k in range(5)]                   # (as evaluation.cross_validate)
+                row[name]["macro_f1_fold_mean"] = [round(float(x), 4) for x in np.nanmean(per, axis=0)]
+        out.setdefault("blends", {})[f"{w:.1f}"] = row
+        print(f"blend {w:.1f}", "  ".join(f"{n}: {' '.join(f'{x:.3f}' for x in r.get('macro_f1_fold_mean', r['macro_f1']))}"
+                                         for n, r in row.items()))
     Path(a.json).write_text(json.dumps(out, indent=1))
     print(f"wrote {a.json}")
     return 0
