@@ -90,7 +90,8 @@ def states_at(t: np.ndarray, vals: np.ndarray, q: np.ndarray, smooth_s: float, m
     back = ~has_l & has_r & (np.arange(n)[None, :] == 0) & (tr - s <= max_extrapolation_s + TIME_EPS) & \
         (tr - s > TIME_EPS)
     avail = exact | interp | extrap | back
-    vf = np.asarray(vals).reshape(P * K, -1)
+    vals = np.asarray(vals)
+    vf = vals.reshape(P * K, vals.shape[-1])
     vl = vf.take(li, axis=0)                                              # (P, n, 5)
     vr = vf.take(ri, axis=0)
     # before the first observation: the value of the first observation (moved back below)
