@@ -3,7 +3,7 @@
 same feed shaped like a real one (jittered stamps, vehicles missing from messages, vehicles coming and
 going), message by message and vehicle by vehicle.
 
-    .venv/bin/python scripts/answers_against.py REV [--vehicles 120] [--messages 150] [--jitter 0.02] [--loss 0.1]
+    .venv/bin/python scripts/answers_against.py REV [--vehicles 120] [--messages 150] [--jitter 0.02] [--loss 0.1] [--model M]
 
 The messages are built once by this checkout (synthetic traffic, traffic.py, then perturbed) and handed
 as serialized bytes to two child processes, one per revision (REV as a worktree, scripts/worktree_at.sh;
@@ -45,12 +45,18 @@ def build_messages(n: int, count: int, jitter: float, loss: float, seed: int) ->
     return out
 
 
-def child(msg_file: str, out_file: str) -> None:
+def child(msg_file: str, out_file: str, model_file: str) -> None:
     sys.path.insert(0, os.environ["ANSWERS_PACKAGE_ROOT"])
     from driving_intention import ros_env
     ros_env.apply()
-    from driving_intention.cycle_profile import _decode, _encode, cycle_setup
-    op, _, _ = cycle_setup(1, 0)
+    from driving_intention.cycle_profile import _decode, _encode
+    from driving_intention.lanes import LaneMap
+    from driving_intention.models import load_model
+    from driving_intention.online import OnlineConfig, OnlinePredictor
+    from driving_intention.paths import config_file, default_model_path
+    model = load_model(model_file or default_model_path())
+    op = OnlinePredictor(model, LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml")),
+                         OnlineConfig(paths=True, max_vehicles=2000))
     with np.load(msg_file) as z:
         msgs = [z[f"m{i}"].tobytes() for i in range(int(z["count"]))]
     res: dict = {}
@@ -70,17 +76,17 @@ def child(msg_file: str, out_file: str) -> None:
              **{f"paths_{i}": p for i, p in enumerate(paths)}, count=len(msgs))
 
 
-def run(root: Path, msg_file: Path, out_file: Path) -> dict:
+def run(root: Path, msg_file: Path, out_file: Path, model: str) -> dict:
     env = dict(os.environ, ANSWERS_PACKAGE_ROOT=str(root), PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(msg_file), str(out_file)], env=env,
-                   check=True)
+    subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(msg_file), str(out_file), model],
+                   env=env, check=True)
     with np.load(out_file) as z:
         return {k: z[k] for k in z.files}
 
 
 def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
-        child(sys.argv[2], sys.argv[3])
+        child(sys.argv[2], sys.argv[3], sys.argv[4])
         return 0
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("rev")
@@ -90,6 +96,8 @@ def main() -> int:
     ap.add_argument("--loss", type=float, default=0.1, help="share of vehicles missing from each message")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--tol", type=float, default=1e-9)
+    ap.add_argument("--model", default="", help="a model file (default: the bundled default); e.g. one with "
+                    "surrounding-vehicle features, whose cycle takes the other vehicles' states too")
     a = ap.parse_args()
     from driving_intention import ros_env
     ros_env.apply()
@@ -100,10 +108,10 @@ def main() -> int:
         np.savez(mf, **{f"m{i}": np.frombuffer(m, dtype=np.uint8) for i, m in enumerate(msgs)}, count=len(msgs))
         try:
             subprocess.run([str(REPO / "scripts" / "worktree_at.sh"), a.rev, str(wt)], cwd=REPO, check=True)
-            old = run(wt, mf, Path(tmp) / "old.npz")
+            old = run(wt, mf, Path(tmp) / "old.npz", str(Path(a.model).resolve()) if a.model else "")
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(wt)], cwd=REPO, capture_output=True)
-        new = run(REPO, mf, Path(tmp) / "new.npz")
+        new = run(REPO, mf, Path(tmp) / "new.npz", str(Path(a.model).resolve()) if a.model else "")
     count = int(new["count"])
     same_ids = all(np.array_equal(old[f"{k}_{i}"], new[f"{k}_{i}"], equal_nan=True)
                    for k in ("status", "intention") for i in range(count))
