@@ -10,6 +10,7 @@ timers measure). The timers cost about 1 us per stage call (a few per cycle).
 from __future__ import annotations
 
 import cProfile
+import gc
 import importlib
 import io
 import pstats
@@ -124,6 +125,29 @@ def run_cycle(op, raw) -> None:
     me._encode(ans, dec)
 
 
+class _Collections:
+    """The garbage collector's runs while installed (gc.callbacks): count and time per generation."""
+
+    def __init__(self):
+        self.runs: dict[int, list] = {}
+        self._t0 = 0.0
+        gc.callbacks.append(self._cb)
+
+    def _cb(self, phase, info) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            self.runs.setdefault(info["generation"], []).append(time.perf_counter() - self._t0)
+
+    def close(self) -> None:
+        if self._cb in gc.callbacks:
+            gc.callbacks.remove(self._cb)
+
+    def summary(self) -> dict:
+        return {str(g): {"count": len(d), "total_ms": round(sum(d) * 1e3, 3), "max_ms": round(max(d) * 1e3, 3)}
+                for g, d in sorted(self.runs.items())}
+
+
 def profile_cycle(n: int = 200, cycles: int = 300, warm: int = 60, paths: bool = True, top: int = 20) -> dict:
     op, msgs, blas = cycle_setup(n, warm + 2 * cycles, paths)
 
@@ -132,6 +156,9 @@ def profile_cycle(n: int = 200, cycles: int = 300, warm: int = 60, paths: bool =
             run_cycle(op, raw)
 
     run(op, msgs[:warm])
+    gc.collect()
+    gc.freeze()             # as the node does after start-up (ros/spin.py): the set-up's objects out of every collection
+    collections = _Collections()
     timers = _Timers()
     per = defaultdict(list)
     total = []
@@ -145,6 +172,8 @@ def profile_cycle(n: int = 200, cycles: int = 300, warm: int = 60, paths: bool =
                 per[label].append(timers.acc.get(label, 0.0))
     finally:
         timers.close()
+        collections.close()
+        gc.unfreeze()
     whole = percentile(np.array(total) * 1e3, 50)
     rows = []
     depth = {}
@@ -167,9 +196,13 @@ def profile_cycle(n: int = 200, cycles: int = 300, warm: int = 60, paths: bool =
     if blas is not None:
         blas.restore_original_limits()
     out = {"vehicles": n, "paths": paths, "cycles": cycles, "cycle_p50_ms": round(whole, 3),
-           "cycle_p99_ms": round(percentile(np.array(total) * 1e3, 99), 3), "stages": rows, "cprofile_top": prof}
+           "cycle_p99_ms": round(percentile(np.array(total) * 1e3, 99), 3), "stages": rows, "cprofile_top": prof,
+           "gc_during_timed_cycles": collections.summary()}
     print(f"profile  n={n} paths {'on' if paths else 'off'}: cycle p50 {out['cycle_p50_ms']:.2f} ms, "
           f"p99 {out['cycle_p99_ms']:.2f} ms ({cycles} cycles, timers on)")
+    print("  garbage collections during them: " + (", ".join(
+        f"generation {g}: {c['count']} ({c['total_ms']:.2f} ms, longest {c['max_ms']:.2f} ms)"
+        for g, c in out["gc_during_timed_cycles"].items()) or "none"))
     print(f"  {'stage':<40} {'p50 ms':>8} {'p99 ms':>8} {'share':>6} {'calls':>6}")
     for r in rows:
         print(f"  {'  ' * r['depth'] + r['stage']:<40} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f} {r['share']:6.1%} "

@@ -43,6 +43,23 @@ def test_cycle_profile_times_every_stage_of_the_real_cycle():
         if parent is not None:
             assert rows[label]["p50_ms"] <= rows[parent]["p50_ms"] + 1e-3, label
     assert 0 < out["cycle_p50_ms"] <= out["cycle_p99_ms"] and len(out["cprofile_top"]) == 5
+    assert isinstance(out["gc_during_timed_cycles"], dict)
+
+
+def test_cycle_profile_counts_the_garbage_collections_it_sees():
+    import gc
+
+    from driving_intention.cycle_profile import _Collections
+    c = _Collections()
+    try:
+        gc.collect(0)
+        gc.collect(2)
+    finally:
+        c.close()
+    gc.collect(1)                                           # after close: not counted
+    s = c.summary()
+    assert s["0"]["count"] == 1 and s["2"]["count"] == 1 and "1" not in s
+    assert s["2"]["max_ms"] >= 0 and c._cb not in gc.callbacks
 
 
 def test_paced_cycle_measures_both_paces():
