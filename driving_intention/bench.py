@@ -612,7 +612,41 @@ def bench_partition(quick: bool, n: int = 2000) -> dict:
         rclpy.try_shutdown()
     out["speedup"] = round(out["processes_2"]["messages_per_s"] / out["processes_1"]["messages_per_s"], 2)
     print(f"partition: 2 processes / 1 = {out['speedup']:.2f}x", flush=True)
+    out["in_process"] = partition_update_times(msgs, n)
     return out
+
+
+def partition_update_times(msgs: list, n: int) -> dict:
+    """What one predictor of a partition does per message, in one process (not through DDS, whose figure
+    above moves by +-30 % between runs here): the update at 2,000 vehicles of a whole predictor (0/1) and of
+    the two halves (0/2, 1/2), message by message in turn on the same messages, p50 after 10 warm-up."""
+    from .lanes import LaneMap
+    from .models import load_model
+    from .online import OnlineConfig, OnlinePredictor, limit_blas_threads
+    from .paths import config_file, default_model_path
+    from .ros.cdr import decode_tracked_array
+    blas = limit_blas_threads(1)                   # as the node
+    lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
+    model = load_model(default_model_path())
+    ops = {p: OnlinePredictor(model, lm, OnlineConfig(paths=True, max_vehicles=max(2000, n), partition=pt))
+           for p, pt in (("0/1", (0, 1)), ("0/2", (0, 2)), ("1/2", (1, 2)))}
+    times: dict = {p: [] for p in ops}
+    for k, raw in enumerate(msgs):
+        dec = decode_tracked_array(raw)
+        for p, op in ops.items():
+            t0 = time.perf_counter()
+            op.update(dec.stamp, dec.batch)
+            if k >= 10:
+                times[p].append((time.perf_counter() - t0) * 1e3)
+    if blas is not None:
+        blas.restore_original_limits()
+    res = {f"update_p50_ms_{p.replace('/', '_of_')}": round(percentile(np.array(t), 50), 3) for p, t in times.items()}
+    half = (res["update_p50_ms_0_of_2"] + res["update_p50_ms_1_of_2"]) / 2
+    res["half_over_whole"] = round(half / res["update_p50_ms_0_of_1"], 3)
+    print(f"partition in one process, {n} vehicles: update p50 {res['update_p50_ms_0_of_1']:.2f} ms whole, "
+          f"{res['update_p50_ms_0_of_2']:.2f} / {res['update_p50_ms_1_of_2']:.2f} ms the halves "
+          f"(= {res['half_over_whole']:.2f} of the whole)", flush=True)
+    return res
 
 
 BENCHES = ("scoring", "node_cycle", "paced", "e2e", "training", "replay", "startup", "partition", "scale")

@@ -69,3 +69,14 @@ def test_paced_cycle_measures_both_paces():
     for m in ("paced", "back_to_back"):
         assert 0 < out[f"{m}_p50_ms"] <= out[f"{m}_p99_ms"]
     assert out["paced_vs_back_to_back_p50"] > 0
+
+
+def test_partition_update_times_reports_the_whole_and_both_halves():
+    from rclpy.serialization import serialize_message
+
+    from driving_intention.bench import partition_update_times
+    from driving_intention.cycle_profile import synthetic_messages
+    msgs = [serialize_message(m) for m in synthetic_messages(40, 16)]
+    res = partition_update_times(msgs, 40)
+    assert all(res[f"update_p50_ms_{k}"] > 0 for k in ("0_of_1", "0_of_2", "1_of_2"))
+    assert res["half_over_whole"] > 0

@@ -113,3 +113,21 @@ def test_two_predictor_processes_answer_what_one_answers_over_dds(ros):
         c.close()
         for p in procs:
             p.stop()
+
+
+def test_a_partition_of_a_target_only_model_leaves_the_other_vehicles_to_their_predictor():
+    """Without surrounding-vehicle features nothing needs the other partitions' vehicles: each predictor
+    checks, counts and tracks only its own (a bad vehicle is counted once, by its owner)."""
+    m = load_model(default_model_path())
+    assert m.feature_set.startswith("target.")
+    lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
+    one = OnlinePredictor(m, lm, OnlineConfig())
+    parts = [OnlinePredictor(m, lm, OnlineConfig(partition=(i, 2))) for i in range(2)]
+    for stamp, _, batch in _frames(40, 12):
+        batch.x[3] = np.nan                                   # one bad vehicle per message
+        one.update(stamp, batch)
+        got = [p.update(stamp, batch) for p in parts]
+        assert sorted(got[0].ids + got[1].ids) == sorted(batch.ids)
+    assert parts[0].tracked + parts[1].tracked == one.tracked and min(p.tracked for p in parts) > 0
+    bad = [sum(p.rejections.values()) for p in parts]
+    assert sum(bad) == sum(one.rejections.values()) == 12 and 12 in bad

@@ -230,11 +230,16 @@ class OnlinePredictor:
     # ------------------------------------------------------------------ public
     def update(self, stamp: float, batch: Batch) -> Answer:
         """One message of all vehicles at ``stamp`` (TrackedVehicleArray): observe and answer them."""
+        mine = self._mine(batch.ids)
+        if mine is not None and self._target_only:
+            # a partition of a model without surrounding-vehicle features: the other vehicles are no one's
+            # context here, so they are left to their own predictor (checked, counted, tracked and answered there)
+            batch.check_shapes()
+            batch, mine = batch.subset(np.flatnonzero(mine)), None
         took, reason = self._take_in(stamp, batch)
         if took is None:
             return self._reject_message(stamp, batch, reason)
         valid, reasons, acc_slots = took
-        mine = self._mine(batch.ids)
         if mine is not None:               # a partition: every vehicle is context, only ours are answered
             acc_slots = acc_slots[mine[valid]]
             keep = np.flatnonzero(mine)
