@@ -62,7 +62,9 @@ PARAMETERS = {
     "executor": ("single_threaded", "rclpy executor: single_threaded (SingleThreadedExecutor) or events "
                                     "(rclpy.experimental.EventsExecutor, C++ event queue)"),
     "vehicle_partition": ("0/1", "\"i/n\": answer only the vehicles whose id's CRC-32 is i modulo n, with every "
-                                 "vehicle as surrounding context, so n predictors share one feed; \"0/1\" = all"),
+                                 "vehicle as surrounding context, so n predictors share one feed; \"0/1\" = all. "
+                                 "With a model without surrounding-vehicle features (the default) a predictor takes "
+                                 "in only its own vehicles: the others are checked, counted and tracked by theirs"),
     "publish_paths": (True, "fill VehicleIntention.paths: a predicted path per intention the lane topology allows"),
     "path_horizon_s": (5.0, "predicted paths reach this far ahead of the window end [s]"),
     "path_step_s": (0.5, "time between the poses of a predicted path [s]"),
