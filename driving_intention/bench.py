@@ -620,16 +620,12 @@ def partition_update_times(msgs: list, n: int) -> dict:
     """What one predictor of a partition does per message, in one process (not through DDS, whose figure
     above moves by +-30 % between runs here): the update at 2,000 vehicles of a whole predictor (0/1) and of
     the two halves (0/2, 1/2), message by message in turn on the same messages, p50 after 10 warm-up."""
-    from .lanes import LaneMap
-    from .models import load_model
-    from .online import OnlineConfig, OnlinePredictor, limit_blas_threads
-    from .paths import config_file, default_model_path
+    from .cycle_profile import cycle_setup
     from .ros.cdr import decode_tracked_array
-    blas = limit_blas_threads(1)                   # as the node
-    lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
-    model = load_model(default_model_path())
-    ops = {p: OnlinePredictor(model, lm, OnlineConfig(paths=True, max_vehicles=max(2000, n), partition=pt))
-           for p, pt in (("0/1", (0, 1)), ("0/2", (0, 2)), ("1/2", (1, 2)))}
+    ops, blas = {}, None
+    for p, pt in (("0/1", (0, 1)), ("0/2", (0, 2)), ("1/2", (1, 2))):
+        ops[p], _, limit = cycle_setup(n, 0, partition=pt)       # the node's predictor, BLAS on one thread
+        blas = blas or limit
     times: dict = {p: [] for p in ops}
     for k, raw in enumerate(msgs):
         dec = decode_tracked_array(raw)

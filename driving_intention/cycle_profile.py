@@ -99,10 +99,11 @@ class _Timers:
             setattr(owner, name, f)
 
 
-def cycle_setup(n: int, count: int, paths: bool = True):
+def cycle_setup(n: int, count: int, paths: bool = True, partition: tuple = (0, 1)):
     """(predictor, messages, BLAS limit) of the node's cycle on synthetic traffic: the bundled default model
-    and the US-101 lane map, ``count`` serialized messages of ``n`` vehicles, BLAS limited to one thread as
-    the node does (``restore_original_limits()`` when done; None without threadpoolctl)."""
+    and the US-101 lane map (``partition``: the predictor's vehicle_partition), ``count`` serialized messages
+    of ``n`` vehicles, BLAS limited to one thread as the node does (``restore_original_limits()`` when done;
+    None without threadpoolctl)."""
     from rclpy.serialization import serialize_message
 
     from .lanes import LaneMap
@@ -112,7 +113,8 @@ def cycle_setup(n: int, count: int, paths: bool = True):
 
     blas = limit_blas_threads(1)
     lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
-    op = OnlinePredictor(load_model(default_model_path()), lm, OnlineConfig(paths=paths, max_vehicles=max(2000, n)))
+    cfg = OnlineConfig(paths=paths, max_vehicles=max(2000, n), partition=partition)
+    op = OnlinePredictor(load_model(default_model_path()), lm, cfg)
     return op, [serialize_message(m) for m in synthetic_messages(n, count)], blas
 
 

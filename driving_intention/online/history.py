@@ -196,11 +196,15 @@ class VehicleHistory:
         return states_at(ot, ov, q, smooth_s, max_gap_s, max_extrapolation_s)
 
     # ------------------------------------------------------------------ grid rows
+    def _ring_places(self, slots: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """Flat places in the ring arrays (cap * R, ...) of grid indices k of vehicles ``slots``."""
+        return slots * self.R + k % self.R
+
     def _ring_taker(self, slots: np.ndarray, k: np.ndarray):
         """A function taking the entries (N, W, ...) of grid indices k (N, W) of vehicles ``slots`` from a
         ring array (cap, R, ...): one ``take`` on flat ring places instead of a two-array fancy index (half
         the time)."""
-        f = (slots[:, None] * self.R + k % self.R).ravel()
+        f = self._ring_places(slots[:, None], k).ravel()
         sh = k.shape
 
         def take(a):
@@ -214,7 +218,7 @@ class VehicleHistory:
 
     def store(self, slots: np.ndarray, k: np.ndarray, st: States, rows: np.ndarray, logb: np.ndarray,
               lane: np.ndarray, final: np.ndarray) -> None:
-        f = slots * self.R + k % self.R               # flat ring places: one index array per write
+        f = self._ring_places(slots, k)               # one index array per write
 
         def put(a, v):
             a.reshape((-1,) + a.shape[2:])[f] = v
