@@ -31,6 +31,8 @@ setup(
     # the node's wire-format loops compiled (ros/_wire.c); optional: without a C compiler the package
     # installs and ros/cdr.py, ros/cdr_answer.py run the same loops in Python
     ext_modules=[Extension(f"{PACKAGE}.ros._wire", ["driving_intention/ros/_wire.c"], optional=True,
+                           extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init"]),
+                 Extension(f"{PACKAGE}.models._hmm", ["driving_intention/models/_hmm.c"], optional=True,
                            extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init"])],
     install_requires=["setuptools"],
     zip_safe=False,

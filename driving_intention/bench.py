@@ -52,6 +52,8 @@ def machine() -> dict:
             "numpy": np.__version__}
     info["wire_loops"] = ("compiled (ros/_wire.c)" if importlib.util.find_spec("driving_intention.ros._wire")
                           else "Python (ros/_wire.c not built)")
+    info["hmm_recursion"] = ("compiled (models/_hmm.c)" if importlib.util.find_spec("driving_intention.models._hmm")
+                             else "numpy (models/_hmm.c not built)")
     try:
         for line in open("/proc/cpuinfo"):
             if line.startswith("model name"):

@@ -38,12 +38,23 @@ def test_scaled_forward_equals_log_forward_and_survives_underflow(rng):
     np.testing.assert_allclose(ll, sc._forward_log(lb), rtol=1e-9, atol=1e-6)   # and right, not only finite
 
 
-@pytest.mark.parametrize("path", ["block", "batched"])
+def _recursion(path, monkeypatch):
+    """The suffix likelihoods' recursion in use: compiled (models/_hmm.c), block-diagonal products (few
+    states) or batched products (many states)."""
+    import driving_intention.models.scorer as scorer_mod
+    if path == "compiled":
+        if scorer_mod._hmm is None:
+            pytest.skip("models/_hmm.c is not built (no C compiler?)")
+        return
+    monkeypatch.setattr(scorer_mod, "_hmm", None)
+    monkeypatch.setattr(scorer_mod, "BLOCK_MAX_Q", 99 if path == "block" else 0)
+
+
+@pytest.mark.parametrize("path", ["compiled", "block", "batched"])
 def test_suffix_likelihoods_survive_underflow(path, rng, monkeypatch):
     # emissions over hundreds of nats, then transitions that make the scaled recursion underflow: the
     # suffix likelihoods still equal the log-space forward algorithm on each suffix
-    import driving_intention.models.scorer as scorer_mod
-    monkeypatch.setattr(scorer_mod, "BLOCK_MAX_Q", 99 if path == "block" else 0)
+    _recursion(path, monkeypatch)
     sc = Scorer(small_model("continuous"))
     logb = rng.normal(-50, 400, (40, 9, sc.C, sc.Q))
     for trans in (None, np.eye(sc.Q) * (1 - 1e-290) + 1e-290 / sc.Q):
@@ -199,12 +210,12 @@ def test_variance_floor_survives_degenerate_training_data():
     assert np.all(np.isfinite(res.loglik))
 
 
-@pytest.mark.parametrize("path", ["block", "batched"])
+@pytest.mark.parametrize("path", ["compiled", "block", "batched"])
 @pytest.mark.parametrize("kind", ["continuous", "discrete"])
 def test_suffix_likelihoods_by_backward_equal_forward_on_the_suffix(kind, path, rng, monkeypatch):
-    # both recursions: block-diagonal products (few states, the node's) and batched ones (many states)
-    import driving_intention.models.scorer as scorer_mod
-    monkeypatch.setattr(scorer_mod, "BLOCK_MAX_Q", 99 if path == "block" else 0)
+    # every recursion: compiled (the node's where built), block-diagonal products (few states) and batched
+    # ones (many states)
+    _recursion(path, monkeypatch)
     sc = Scorer(small_model(kind))
     X = synthetic_samples(seed=9).X[:40].copy()
     X[::5, :2] = np.nan                                   # some windows miss their first steps

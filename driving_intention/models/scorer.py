@@ -17,6 +17,9 @@ For a batch of windows X (N, T, F_all) of feature rows:
 
 `Scorer.score` equals hmmlearn's ``score`` of the same model on the same complete window to
 floating-point accuracy (test/test_scorer.py checks 1e-8).
+
+The suffix likelihoods' backward recursion runs compiled when the optional extension models/_hmm.c was
+built (setup.py), as numpy products otherwise; the two agree to rounding (test/test_hmm_kernel.py).
 """
 from __future__ import annotations
 
@@ -26,6 +29,18 @@ import numpy as np
 
 from . import decision as dec
 from .model import Z_CLIP, IntentionModel
+
+try:
+    from . import _hmm                     # the compiled backward recursion (optional)
+except ImportError:                        # pragma: no cover - a build without a C compiler
+    _hmm = None
+
+
+
+def compiled() -> bool:
+    """Whether the suffix likelihoods' backward recursion runs compiled (models/_hmm.c)."""
+    return _hmm is not None
+
 
 LOG_2PI = np.log(2 * np.pi)
 UNDERFLOW = 1e-250     # a scaled recursion's scale below this: the row is redone in log space
@@ -186,6 +201,10 @@ class Scorer:
         """
         N, T, C, Q = logb.shape
         ks = [min(int(k), T) for k in ks]
+        uniq = list(dict.fromkeys(ks))
+        if len(uniq) < len(ks):            # a suffix asked for twice: computed once
+            res = self.suffix_loglik(logb, present, uniq, finite)
+            return np.ascontiguousarray(res[:, :, [uniq.index(k) for k in ks]])
         if finite and present is not None:
             ok = np.asarray(present, bool)
         else:
@@ -193,7 +212,9 @@ class Scorer:
                 ok = np.isfinite(logb.reshape(N, T, C * Q).sum(axis=2))
             if present is not None:
                 ok &= np.asarray(present, bool)
-        if Q <= BLOCK_MAX_Q:
+        if _hmm is not None:
+            res = self._suffix_compiled(logb, ok, ks)
+        elif Q <= BLOCK_MAX_Q:
             res = self._suffix_block(logb, ok, ks)
         else:
             res = self._suffix_batched(logb, ok, ks)
@@ -209,6 +230,29 @@ class Scorer:
                 rows = np.flatnonzero(redo)
                 res[rows, :, j] = self._forward_log(lb[rows, T - k:], self._start_after(T - k))
         return res
+
+    def _pis(self, T: int) -> np.ndarray:
+        """(T, C, Q): the state distribution after t unobserved steps, for t = 0 ... T-1."""
+        cache = self.__dict__.setdefault("_start_cache", {})
+        if ("all", T) not in cache:
+            cache[("all", T)] = np.ascontiguousarray(np.stack([self._start_after(t) for t in range(T)]))
+        return cache[("all", T)]
+
+    def _suffix_compiled(self, logb: np.ndarray, ok: np.ndarray, ks: list[int]) -> np.ndarray:
+        """The backward recursion of `_suffix_block` in models/_hmm.c: the kernel scales each step's
+        emissions to a maximum of 1 (a step not used: log b = 0), numpy takes the exp in one vectorised
+        pass, the kernel runs the recursions of all (window, component) pairs step by step."""
+        N, T, C, Q = logb.shape
+        lb = np.ascontiguousarray(logb, dtype=np.float64)
+        b = np.empty_like(lb)
+        m = np.empty((N, T, C))
+        _hmm.scale(lb, np.ascontiguousarray(ok, dtype=bool), b, m, N, T, C, Q)
+        with np.errstate(invalid="ignore", over="ignore"):
+            np.exp(b, out=b)
+        out = np.empty((N, C, len(ks)))
+        _hmm.suffix(b, m, np.ascontiguousarray(self.trans, dtype=np.float64), self._pis(T),
+                    np.array([T - k for k in ks], dtype=np.int64), out, N, T, C, Q)
+        return out
 
     def _blocks(self):
         """The C transition matrices as one block-diagonal (CQ, CQ) matrix acting on rows of

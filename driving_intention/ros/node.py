@@ -44,7 +44,7 @@ from visualization_msgs.msg import MarkerArray
 
 from ..lane_maps import load_lane_map
 from ..lanes import LaneMap, LaneMapError
-from ..models import ModelError, load_model
+from ..models import ModelError, load_model, scorer
 from ..models.input_ranges import data_names
 from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlinePredictor
 from ..paths import default_model_path, resolve
@@ -253,6 +253,10 @@ class PredictorShell:
         if not cdr.compiled():
             self.get_logger().warning("the wire format's compiled loops (ros/_wire.c) are not built: messages are "
                                       "read and answers written by the Python loops (same bytes, slower; "
+                                      "reinstall with a C compiler)")
+        if not scorer.compiled():
+            self.get_logger().warning("the scorer's compiled recursion (models/_hmm.c) is not built: the suffix "
+                                      "likelihoods run as numpy products (same values to rounding, slower; "
                                       "reinstall with a C compiler)")
         # the last start-up line: whoever waits for it finds every earlier one in the log
         self.get_logger().info(
