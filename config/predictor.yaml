@@ -63,6 +63,8 @@
     input_latency_s: 0.1
     # rclpy executor: single_threaded (SingleThreadedExecutor) or events (rclpy.experimental.EventsExecutor, C++ event queue)
     executor: "single_threaded"
+    # cores of the thread that runs the prediction cycle, as taskset -c lists them (e.g. "1" or "2-3"); the node's other threads (the middleware's) move to the process's other cores (Linux); "" = not pinned
+    cpu_affinity: ""
     # "i/n": answer only the vehicles whose id's CRC-32 is i modulo n, with every vehicle as surrounding context, so n predictors share one feed; "0/1" = all. With a model without surrounding-vehicle features (the default) a predictor takes in only its own vehicles: the others are checked, counted and tracked by theirs
     vehicle_partition: "0/1"
     # fill VehicleIntention.paths: a predicted path per intention the lane topology allows

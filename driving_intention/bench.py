@@ -187,7 +187,8 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     # (legacy/exact_hit_online.py), message_build output - it shares the scorer, decision and features
     # with the node, so it is a baseline of the window bookkeeping only; a whole earlier cycle is
     # scripts/bench_against.sh REV; no_monitor = the default model without its recorded input ranges
-    # (what the input monitor costs, issue 17), no paths
+    # (what the input monitor costs, issue 17), no paths; numpy_recursion = the node as it runs, its suffix
+    # likelihoods by the numpy recursion instead of models/_hmm.c (what the compiled recursion saves)
     variants = {
         "default": (d, OnlinePredictor, OnlineConfig(paths=True), written),
         "no_paths": (d, OnlinePredictor, OnlineConfig(paths=False), written),
@@ -196,6 +197,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
         "previous": (d, PreviousPredictor, None, built),
         "no_monitor": (dataclasses.replace(d, meta={k: v for k, v in d.meta.items() if k != "input_ranges"}),
                        OnlinePredictor, OnlineConfig(paths=False), written),
+        "numpy_recursion": (d, OnlinePredictor, OnlineConfig(paths=True), written),
     }
     out = []
     warm, meas = 60, (150 if quick else 600)
@@ -203,6 +205,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
         # the node's path: the serialized message as the raw subscription hands it over (ros/cdr.py)
         msgs = [serialize_message(m) for m in synthetic_messages(n, warm + meas)]
         ops = {k: (cls(m, lm) if cfg is None else cls(m, lm, cfg)) for k, (m, cls, cfg, _) in variants.items()}
+        ops["numpy_recursion"].scorer.compiled = False
         times = {k: [] for k in variants}
         ok = 0
         names = list(variants)
@@ -229,6 +232,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
         row["p99_vs_previous"] = round(percentile(t, 99) / percentile(times["previous"], 99), 3)
         row["no_paths_p50_vs_message_build"] = round(row["no_paths_p50_ms"] / row["message_build_p50_ms"], 3)
         row["p50_vs_no_monitor"] = round(percentile(times["no_paths"], 50) / percentile(times["no_monitor"], 50), 3)
+        row["p50_vs_numpy_recursion"] = round(row["p50_ms"] / row["numpy_recursion_p50_ms"], 3)
         out.append(row)
         print(f"node_cycle n={n:<4} p50 {row['p50_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms  max {row['max_ms']:.2f} ms "
               f"({len(t)} cycles, {ok} predictions, paths on); side by side: without paths p50 "
@@ -236,7 +240,8 @@ def bench_node_cycle(quick: bool) -> list[dict]:
               f"p50 {row['message_build_p50_ms']:.2f} (written / built {row['no_paths_p50_vs_message_build']:.2f}); "
               f"portable p50 {row['portable_p50_ms']:.2f}; previous cycle p50 {row['previous_p50_ms']:.2f} p99 "
               f"{row['previous_p99_ms']:.2f} (p99 ratio {row['p99_vs_previous']:.2f}); without the input monitor p50 "
-              f"{row['no_monitor_p50_ms']:.2f} (ratio {row['p50_vs_no_monitor']:.2f})", flush=True)
+              f"{row['no_monitor_p50_ms']:.2f} (ratio {row['p50_vs_no_monitor']:.2f}); numpy recursion p50 "
+              f"{row['numpy_recursion_p50_ms']:.2f} (compiled / numpy {row['p50_vs_numpy_recursion']:.3f})", flush=True)
     if blas is not None:
         blas.restore_original_limits()
     return out
@@ -323,7 +328,29 @@ def e2e_client(cli, in_topic: str, out_topic: str, msgs: list, rate_hz: float, l
     return len(sent)
 
 
-def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = "single_threaded") -> tuple[dict, dict]:
+def _threads_to(cores) -> None:
+    """Every thread of this process (and those they start) on ``cores``."""
+    for name in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(name), cores)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+def pinned_core() -> int | None:
+    """The core the pinned end-to-end run gives the node's prediction thread (the last this process may use);
+    None on a single core or where threads cannot be pinned."""
+    from .ros import affinity
+    if not affinity.supported() or len(os.sched_getaffinity(0)) < 2:
+        return None
+    return max(os.sched_getaffinity(0))
+
+
+def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = "single_threaded",
+              pin: int | None = None) -> tuple[dict, dict]:
+    """End to end over DDS. ``pin``: the node runs with ``cpu_affinity`` = that core (its prediction thread
+    there, its middleware threads on the other cores) and this client process is kept off that core, as a
+    deployment that gives the predictor a core of its own."""
     from . import ros_env
     domain = ros_env.apply()
     import rclpy
@@ -337,15 +364,21 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
     params = {"input_topic": f"{ns}/in", "output_topic": f"{ns}/out", "markers_topic": f"{ns}/markers",
               "diagnostics_topic": f"{ns}/diag", "input_qos": "reliable", "input_qos_depth": 100,
               "lane_map_topic": "", "executor": executor}
-    print(f"e2e ({executor} executor): building {count} messages of {n} vehicles ...", flush=True)
+    label = executor + (f" executor, prediction thread pinned to core {pin}" if pin is not None else " executor")
+    if pin is not None:
+        params["cpu_affinity"] = str(pin)
+    print(f"e2e ({label}): building {count} messages of {n} vehicles ...", flush=True)
     from rclpy.serialization import serialize_message
     # serialized up front: the publisher hands the bytes to DDS as a C++ tracker would, so the latency
     # is the node's (and DDS's), not the 1.5 ms rclpy spends serializing 200 vehicles in Python
     msgs = [(m.header.stamp.sec, m.header.stamp.nanosec, serialize_message(m)) for m in synthetic_messages(n, count, seed=3)]
     rclpy.init()
     lat: list = []
+    own_cores = os.sched_getaffinity(0) if pin is not None else None
     with Predictor(params, domain_id=domain) as node:
         node.wait_ready()
+        if own_cores is not None:                # the client's threads off the node's core (the node started first:
+            _threads_to(own_cores - {pin})       # a child inherits the affinity)
         rss0 = rss_mb(node.proc.pid)
         cli = rclpy.create_node(f"bench_client_{os.getpid()}")
         node_ms: list = []                       # the node's own callback time, from its diagnostics
@@ -370,8 +403,10 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
         rss_end = rss_mb(node.proc.pid)
         cli.destroy_node()
     rclpy.try_shutdown()
+    if own_cores is not None:
+        _threads_to(own_cores)
     e2e = {"n": n, "rate_hz": rate_hz, "duration_s": duration,
-           "executor": executor,
+           "executor": executor, "cpu_affinity": params.get("cpu_affinity", ""),
            "measured": "publish of the serialized input -> the answer's bytes received by a raw rclpy subscription",
            "p50_ms": round(percentile(lat, 50), 3),
            "p99_ms": round(percentile(lat, 99), 3), "max_ms": round(max(lat), 3) if lat else None,
@@ -383,7 +418,7 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
         e2e["node_callback_ms_p99"] = round(float(np.median([q for _, q in node_ms])), 3)
     mem = {"rss_mb_idle": round(rss0, 1), "rss_mb": round(rss_warm or rss_end, 1), "rss_mb_end": round(rss_end, 1),
            "per_vehicle_kb": round(((rss_warm or rss_end) - rss0) * 1024 / n, 1), "vehicles": n}
-    print(f"e2e      {executor} executor, n={n} at {rate_hz:g} Hz for {duration:g} s: p50 {e2e['p50_ms']:.2f} ms  p99 {e2e['p99_ms']:.2f} ms  "
+    print(f"e2e      {label}, n={n} at {rate_hz:g} Hz for {duration:g} s: p50 {e2e['p50_ms']:.2f} ms  p99 {e2e['p99_ms']:.2f} ms  "
           f"sent {e2e['sent']} answered {e2e['answered']}" + (
               f"; in the node's callback: mean {e2e['node_callback_ms_mean']:.2f} ms, p99 {e2e['node_callback_ms_p99']:.2f} ms"
               " (median over its diagnostics periods)" if node_ms else ""), flush=True)
@@ -673,6 +708,10 @@ def cmd_bench(a) -> int:
             res["e2e"], mem = bench_e2e(a.quick, n=getattr(a, "e2e_vehicles", 200))
             # the same with rclpy's EventsExecutor in the node (parameter executor: events), right after
             res["e2e_events_executor"], _ = bench_e2e(a.quick, n=getattr(a, "e2e_vehicles", 200), executor="events")
+            # and with the prediction thread on a core of its own (parameter cpu_affinity), right after
+            core = pinned_core()
+            if core is not None:
+                res["e2e_pinned"], _ = bench_e2e(a.quick, n=getattr(a, "e2e_vehicles", 200), pin=core)
             res["memory"] = mem
             res["rss_mb"] = mem["rss_mb"]
         if "training" in only:

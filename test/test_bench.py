@@ -23,12 +23,18 @@ def test_bench_quick_node_cycle_and_e2e(tmp_path):
         assert 0 < row["p50_ms"] <= row["p99_ms"] <= row["max_ms"] and row["predictions"] > 0
         assert 0 < row["portable_p50_ms"] <= row["portable_p99_ms"]
         assert 0 < row["previous_p50_ms"] <= row["previous_p99_ms"] and row["p99_vs_previous"] > 0
+        assert 0 < row["numpy_recursion_p50_ms"] <= row["numpy_recursion_p99_ms"]
     e = d["e2e"]
     assert e["n"] == 20 and e["sent"] == e["answered"] == 200 and e["lost"] == 0
     assert 0 < e["p50_ms"] <= e["p99_ms"]
     # the node's own callback time, read from its diagnostics during the run
     assert 0 < e["node_callback_ms_mean"] and 0 < e["node_callback_ms_p99"]
     assert d["machine"]["cpus"] >= 1 and d["memory"]["rss_mb"] > d["memory"]["rss_mb_idle"] > 0
+    import os
+    if len(os.sched_getaffinity(0)) >= 2:          # the pinned run (cpu_affinity) next to the unpinned ones
+        p = d["e2e_pinned"]
+        assert p["cpu_affinity"] == str(max(os.sched_getaffinity(0))) and p["sent"] == p["answered"] == 200
+        assert 0 < p["p50_ms"] <= p["p99_ms"]
 
 
 def test_cycle_profile_times_every_stage_of_the_real_cycle():

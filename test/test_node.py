@@ -184,6 +184,8 @@ def _run_node(params: dict, timeout=30):
     ({"frame_id": "odom"}, "differs from the lane map's frame"),
     ({"log_prior": [1.0, 2.0]}, "log_prior must be a list of 3 numbers"),
     ({"step_s": 1.0}, "trained on window_steps = 9 of step_s = 0.5"),
+    ({"cpu_affinity": "one"}, "parameter cpu_affinity: 'one' is not a core list"),
+    ({"cpu_affinity": "4000"}, "parameter cpu_affinity: '4000': core(s) [4000] are not among this process's cores"),
 ])
 def test_bad_start_up_fails_with_a_clear_message(ros, params, msg):
     rc, log = _run_node({**topics(), **params})

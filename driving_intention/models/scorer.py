@@ -67,6 +67,7 @@ class Scorer:
     def __init__(self, model: IntentionModel):
         self.model = model
         self.horizons = dec.component_horizons(model)         # per component: its band's prediction time
+        self.compiled = _hmm is not None                      # the compiled recursion (False: numpy's)
         C, Q = model.startprob.shape
         self.C, self.Q = C, Q
         self.start = model.startprob                          # (C, Q)
@@ -212,7 +213,7 @@ class Scorer:
                 ok = np.isfinite(logb.reshape(N, T, C * Q).sum(axis=2))
             if present is not None:
                 ok &= np.asarray(present, bool)
-        if _hmm is not None:
+        if self.compiled and _hmm is not None:
             res = self._suffix_compiled(logb, ok, ks)
         elif Q <= BLOCK_MAX_Q:
             res = self._suffix_block(logb, ok, ks)

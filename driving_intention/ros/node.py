@@ -48,7 +48,8 @@ from ..models import ModelError, load_model, scorer
 from ..models.input_ranges import data_names
 from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlinePredictor
 from ..paths import default_model_path, resolve
-from . import cdr, convert
+from . import affinity, cdr, convert
+from .affinity import parse_cores
 from .cdr_answer import encode_answer
 from .parameters import (INPUT_TYPES, PARAMETERS, READ_ONLY, RENAMED, StartupError, _typed, check,  # noqa: F401
                          qos, typed_parameters)
@@ -67,6 +68,7 @@ class PredictorShell:
     marker_pub = None
     diag_pub = None
     type_timer = None
+    _pinning = None
 
     # ------------------------------------------------------------------ parameters
     def _declare(self) -> None:
@@ -245,7 +247,8 @@ class PredictorShell:
                 self.destroy_subscription(self.sub)
                 self.sub = None
                 raise
-        self.type_timer = self.create_timer(2.0, self._check_publisher_types)
+        self.type_timer = self.create_timer(2.0, self._every_2s)
+        self._pin_threads()
         mon = self.predictor.monitor
         self.get_logger().info(f"model inputs: {mon.ranges.describe()}" if mon.active else
                                "model inputs: the model file records no training ranges; out-of-range input "
@@ -521,6 +524,28 @@ class PredictorShell:
         for a in alerts:
             self._log_once(f"ood:{a.column}:{a.side}", a.text(mon.window_s, data_names(mon.ranges.data)), prefix="")
         return alerts
+
+    def _every_2s(self) -> None:
+        self._check_publisher_types()
+        if self._pinning is not None:
+            self._pin_threads()
+
+    def _pin_threads(self) -> None:
+        """cpu_affinity: this thread (it spins the executor, so it runs the cycle) on those cores, the others on
+        the rest (ros/affinity.py); called again by the 2 s timer for threads the middleware starts later."""
+        if self._pinning is None:
+            cores = parse_cores(self.params["cpu_affinity"])
+            if not cores:
+                return
+            if not affinity.supported():
+                self._log_once("cpu_affinity", "cpu_affinity is set but this system cannot pin threads "
+                                               "(no sched_setaffinity / /proc/self/task): not pinned", prefix="")
+                return
+            self._pinning = affinity.ThreadPinning(cores)
+            self._pinning.apply()
+            self.get_logger().info(f"cpu_affinity: {self._pinning.describe()}")
+            return
+        self._pinning.apply()
 
     def _check_publisher_types(self) -> None:
         try:

@@ -13,6 +13,7 @@ import math
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from ..online import OnlineConfig
+from .affinity import AffinityError, check_cores
 
 EXECUTORS = ("single_threaded", "events")
 INPUT_TYPES = {"tracked_vehicles": "driving_intention_msgs/msg/TrackedVehicleArray",
@@ -61,6 +62,9 @@ PARAMETERS = {
                              "arrive this late and still be interpolated) [s]"),
     "executor": ("single_threaded", "rclpy executor: single_threaded (SingleThreadedExecutor) or events "
                                     "(rclpy.experimental.EventsExecutor, C++ event queue)"),
+    "cpu_affinity": ("", "cores of the thread that runs the prediction cycle, as taskset -c lists them (e.g. \"1\" "
+                         "or \"2-3\"); the node's other threads (the middleware's) move to the process's other cores "
+                         "(Linux); \"\" = not pinned"),
     "vehicle_partition": ("0/1", "\"i/n\": answer only the vehicles whose id's CRC-32 is i modulo n, with every "
                                  "vehicle as surrounding context, so n predictors share one feed; \"0/1\" = all. "
                                  "With a model without surrounding-vehicle features (the default) a predictor takes "
@@ -125,7 +129,7 @@ def _typed(name: str, value, default):
 
 # fixed once the node is configured: what it loads, what it connects to, the shape of its windows
 READ_ONLY = frozenset({
-    "model_file", "lane_map_file", "lanelet2_origin", "vehicle_partition", "executor", "input_type", "input_topic", "odometry_topic", "output_topic",
+    "model_file", "lane_map_file", "lanelet2_origin", "vehicle_partition", "executor", "cpu_affinity", "input_type", "input_topic", "odometry_topic", "output_topic",
     "lane_map_topic", "markers_topic", "diagnostics_topic", "input_qos", "input_qos_depth", "frame_id", "step_s",
     "window_steps", "smooth_s", "grid_s"})
 LIVE = tuple(k for k in PARAMETERS if k not in READ_ONLY)
@@ -150,6 +154,10 @@ def check(p: dict) -> OnlineConfig:
             raise StartupError(f"parameter {k} must be a non-empty string, got {p[k]!r}")
     if p["executor"] not in EXECUTORS:
         raise StartupError(f"parameter executor must be one of {list(EXECUTORS)}, got {p['executor']!r}")
+    try:
+        check_cores(p["cpu_affinity"])
+    except AffinityError as exc:
+        raise StartupError(f"parameter cpu_affinity: {exc}") from None
     if p["input_type"] not in INPUT_TYPES:
         raise StartupError(f"parameter input_type must be one of {sorted(INPUT_TYPES)}, got {p['input_type']!r}")
     lp = p["log_prior"]
