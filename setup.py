@@ -33,6 +33,8 @@ setup(
     ext_modules=[Extension(f"{PACKAGE}.ros._wire", ["driving_intention/ros/_wire.c"], optional=True,
                            extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init"]),
                  Extension(f"{PACKAGE}.models._hmm", ["driving_intention/models/_hmm.c"], optional=True,
+                           extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init"]),
+                 Extension(f"{PACKAGE}._resample", ["driving_intention/_resample.c"], optional=True,
                            extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init"])],
     install_requires=["setuptools"],
     zip_safe=False,

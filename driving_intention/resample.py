@@ -28,6 +28,9 @@ mean over its available sub-times (at the start of a track there are fewer, as i
 A state is *exact* when an observation lies at ``s``, *extrapolated* when ``s`` lies after the
 newest observation or before the first. Heading comes from the mean unit vector; speeds that are NaN (unknown) are
 left out of the speed mean.
+
+`states_at` runs compiled when the optional extension _resample.c was built (setup.py), in numpy
+otherwise; the two give the same states (test/test_resample_kernel.py).
 """
 from __future__ import annotations
 
@@ -39,6 +42,11 @@ SUB_DT = 0.1        # s, sub-sample period of the smoothing mean (the training d
 TIME_EPS = 1e-6     # s: stamps this close are equal (float64 keeps ~2e-7 s at epoch-sized stamps)
 EXACT_TOL = 1e-3    # s: an observation this close to a step time is "at" it (reported as observed)
 X, Y, COS, SIN, SPEED = range(5)
+
+try:
+    from . import _resample                # the compiled rule (optional)
+except ImportError:                        # pragma: no cover - a build without a C compiler
+    _resample = None
 
 
 def n_sub_steps(smooth_s: float, sub_dt: float = SUB_DT) -> int:
@@ -69,6 +77,24 @@ def states_at(t: np.ndarray, vals: np.ndarray, q: np.ndarray, smooth_s: float, m
     q = np.asarray(q, dtype=np.float64)
     P, K = t.shape
     n = n_sub_steps(smooth_s, sub_dt)
+    if _resample is not None and K >= 1 and n <= 64 and np.shape(vals)[-1] >= 5:
+        return _states_compiled(t, vals, q, n, sub_dt, max_gap_s, max_extrapolation_s)
+    return _states_numpy(t, vals, q, n, sub_dt, max_gap_s, max_extrapolation_s)
+
+
+def _states_compiled(t, vals, q, n, sub_dt, max_gap_s, max_extrapolation_s) -> States:
+    P, K = t.shape
+    vals = np.ascontiguousarray(vals, dtype=np.float64)
+    out = np.empty((5, P))
+    flags = np.empty((3, P), dtype=bool)
+    _resample.states(np.ascontiguousarray(t), vals, np.ascontiguousarray(q), out, flags, P, K, vals.shape[-1], n,
+                     float(sub_dt), float(max_gap_s), float(max_extrapolation_s))
+    heading = np.where(flags[0], np.arctan2(out[4], out[3]), np.nan)
+    return States(out[0], out[1], heading, out[2], flags[0], flags[1], flags[2])
+
+
+def _states_numpy(t, vals, q, n, sub_dt, max_gap_s, max_extrapolation_s) -> States:
+    P, K = t.shape
     s = q[:, None] - sub_dt * np.arange(n)[None, :]                       # (P, n) sub-times
     # index of the last observation at or before each sub-time (within TIME_EPS), -1 = none
     left = (t[:, None, :] <= s[:, :, None] + TIME_EPS).sum(axis=2) - 1    # (P, n)
