@@ -51,6 +51,11 @@ REL_OTHER, REL_SAME, REL_LEFT, REL_RIGHT = 0, 1, 2, 3
 
 NGSIM_LANE_WIDTH_M = 3.6576  # 12 ft
 MAX_MAP_M = 1e8              # |coordinate| of a lane map point (a larger one is a unit or parsing error)
+try:
+    from . import _lanes                   # the compiled search of locate (optional)
+except ImportError:                        # pragma: no cover - a build without a C compiler
+    _lanes = None
+
 MAX_QUERY_M = 1e15           # query points beyond this are off every map (and off the integer grid)
 MAX_GRID_CELLS = 5_000_000   # grid cells the quads may cover (a bigger index is a degenerate map, not a road)
 CROSSING_TOL_M = 0.05        # bounds that cross each other by less than this are taken as touching
@@ -522,11 +527,40 @@ class LaneMap:
         return int(self.relation_matrix[a, b])
 
     def locate(self, x, y, tolerance: float | None = None) -> Location:
-        """Lane, signed line offsets, direction and arc length of N points (vectorised)."""
+        """Lane, signed line offsets, direction and arc length of N points (vectorised; compiled when the
+        optional extension _lanes.c is built, the same results to the last bit: test/test_lanes_kernel.py)."""
         x = np.asarray(x, dtype=np.float64).ravel()
         y = np.asarray(y, dtype=np.float64).ravel()
-        n = x.size
         tol = self.tolerance if tolerance is None else float(tolerance)
+        if _lanes is not None and x.size == y.size:
+            return self._locate_compiled(x, y, tol)
+        return self._locate_numpy(x, y, tol)
+
+    def _kernel_tables(self):
+        """The grid, cell and quad tables as _lanes.locate reads them (built once per map)."""
+        kt = self.__dict__.get("_kernel_tabs")
+        if kt is None:
+            grid = np.array([self._origin[0], self._origin[1], self._cell, self._shape[0], self._shape[1]],
+                            dtype=np.float64)
+            quads = np.ascontiguousarray(np.stack([self.q_lane.astype(np.float64), self.q_dir, self.q_c0[:, 0],
+                                                   self.q_c0[:, 1], self.q_cos, self.q_sin, self.q_s0]))
+            kt = self.__dict__["_kernel_tabs"] = (
+                grid, np.ascontiguousarray(self._cell_keys, dtype=np.int64),
+                np.ascontiguousarray(self._cell_table, dtype=np.int64),
+                np.ascontiguousarray(self._edge_tab, dtype=np.float64), quads)
+        return kt
+
+    def _locate_compiled(self, x: np.ndarray, y: np.ndarray, tol: float) -> Location:
+        n = x.size
+        grid, keys, table, edges, quads = self._kernel_tables()
+        lane = np.empty(n, dtype=np.int64)
+        out = np.empty((4, n))
+        _lanes.locate(np.ascontiguousarray(x), np.ascontiguousarray(y), grid, keys, table, edges, quads, tol, lane,
+                      out, n, keys.size, table.shape[1], edges.shape[0])
+        return Location(lane, out[0], out[1], out[2], out[3])
+
+    def _locate_numpy(self, x: np.ndarray, y: np.ndarray, tol: float) -> Location:
+        n = x.size
         lane = np.full(n, -1, dtype=np.int64)
         nan = np.full(n, np.nan)
         out = Location(lane, nan.copy(), nan.copy(), nan.copy(), nan.copy())
