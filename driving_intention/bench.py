@@ -54,6 +54,8 @@ def machine() -> dict:
                           else "Python (ros/_wire.c not built)")
     info["hmm_recursion"] = ("compiled (models/_hmm.c)" if importlib.util.find_spec("driving_intention.models._hmm")
                              else "numpy (models/_hmm.c not built)")
+    info["core_kernels"] = {name: ("compiled" if importlib.util.find_spec(f"driving_intention.{name}") else "numpy")
+                            for name in ("_resample", "_lanes")}
     try:
         for line in open("/proc/cpuinfo"):
             if line.startswith("model name"):

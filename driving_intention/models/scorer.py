@@ -37,11 +37,6 @@ except ImportError:                        # pragma: no cover - a build without 
 
 
 
-def compiled() -> bool:
-    """Whether the suffix likelihoods' backward recursion runs compiled (models/_hmm.c)."""
-    return _hmm is not None
-
-
 LOG_2PI = np.log(2 * np.pi)
 UNDERFLOW = 1e-250     # a scaled recursion's scale below this: the row is redone in log space
 RESCALE_EVERY = 3      # suffix likelihoods: the backward variables are rescaled every this many steps

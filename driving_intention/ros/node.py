@@ -42,6 +42,7 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
+from .. import lanes, resample
 from ..lane_maps import load_lane_map
 from ..lanes import LaneMap, LaneMapError
 from ..models import ModelError, load_model, scorer
@@ -257,10 +258,11 @@ class PredictorShell:
             self.get_logger().warning("the wire format's compiled loops (ros/_wire.c) are not built: messages are "
                                       "read and answers written by the Python loops (same bytes, slower; "
                                       "reinstall with a C compiler)")
-        if not scorer.compiled():
-            self.get_logger().warning("the scorer's compiled recursion (models/_hmm.c) is not built: the suffix "
-                                      "likelihoods run as numpy products (same values to rounding, slower; "
-                                      "reinstall with a C compiler)")
+        missing = [name for name, mod in (("models/_hmm.c", scorer._hmm), ("_resample.c", resample._resample),
+                                          ("_lanes.c", lanes._lanes)) if mod is None]
+        if missing:
+            self.get_logger().warning(f"the core's compiled kernels {missing} are not built: their numpy forms run "
+                                      "(the same answers, slower; reinstall with a C compiler)")
         # the last start-up line: whoever waits for it finds every earlier one in the log
         self.get_logger().info(
             f"predictor ready: model {self.model_id} ({self.model.kind}, {self.model.feature_set}), lane map "
