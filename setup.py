@@ -37,6 +37,8 @@ setup(
                  Extension(f"{PACKAGE}._resample", ["driving_intention/_resample.c"], optional=True,
                            extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init", "-ffp-contract=off"]),
                  Extension(f"{PACKAGE}._lanes", ["driving_intention/_lanes.c"], optional=True,
+                           extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init", "-ffp-contract=off"]),
+                 Extension(f"{PACKAGE}._paths", ["driving_intention/_paths.c"], optional=True,
                            extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init", "-ffp-contract=off"])],
     install_requires=["setuptools"],
     zip_safe=False,

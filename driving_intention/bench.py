@@ -55,7 +55,7 @@ def machine() -> dict:
     info["hmm_recursion"] = ("compiled (models/_hmm.c)" if importlib.util.find_spec("driving_intention.models._hmm")
                              else "numpy (models/_hmm.c not built)")
     info["core_kernels"] = {name: ("compiled" if importlib.util.find_spec(f"driving_intention.{name}") else "numpy")
-                            for name in ("_resample", "_lanes")}
+                            for name in ("_resample", "_lanes", "_paths")}
     try:
         for line in open("/proc/cpuinfo"):
             if line.startswith("model name"):
@@ -190,7 +190,8 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     # with the node, so it is a baseline of the window bookkeeping only; a whole earlier cycle is
     # scripts/bench_against.sh REV; no_monitor = the default model without its recorded input ranges
     # (what the input monitor costs, issue 17), no paths; numpy_recursion = the node as it runs, its suffix
-    # likelihoods by the numpy recursion instead of models/_hmm.c (what the compiled recursion saves)
+    # likelihoods by the numpy recursion instead of models/_hmm.c (what the compiled recursion saves); numpy_paths
+    # = the same with the predicted paths by numpy instead of _paths.c
     variants = {
         "default": (d, OnlinePredictor, OnlineConfig(paths=True), written),
         "no_paths": (d, OnlinePredictor, OnlineConfig(paths=False), written),
@@ -200,6 +201,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
         "no_monitor": (dataclasses.replace(d, meta={k: v for k, v in d.meta.items() if k != "input_ranges"}),
                        OnlinePredictor, OnlineConfig(paths=False), written),
         "numpy_recursion": (d, OnlinePredictor, OnlineConfig(paths=True), written),
+        "numpy_paths": (d, OnlinePredictor, OnlineConfig(paths=True), written),
     }
     out = []
     warm, meas = 60, (150 if quick else 600)
@@ -208,6 +210,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
         msgs = [serialize_message(m) for m in synthetic_messages(n, warm + meas)]
         ops = {k: (cls(m, lm) if cfg is None else cls(m, lm, cfg)) for k, (m, cls, cfg, _) in variants.items()}
         ops["numpy_recursion"].scorer.compiled = False
+        ops["numpy_paths"].paths.compiled = False
         times = {k: [] for k in variants}
         ok = 0
         names = list(variants)
@@ -235,6 +238,7 @@ def bench_node_cycle(quick: bool) -> list[dict]:
         row["no_paths_p50_vs_message_build"] = round(row["no_paths_p50_ms"] / row["message_build_p50_ms"], 3)
         row["p50_vs_no_monitor"] = round(percentile(times["no_paths"], 50) / percentile(times["no_monitor"], 50), 3)
         row["p50_vs_numpy_recursion"] = round(row["p50_ms"] / row["numpy_recursion_p50_ms"], 3)
+        row["p50_vs_numpy_paths"] = round(row["p50_ms"] / row["numpy_paths_p50_ms"], 3)
         out.append(row)
         print(f"node_cycle n={n:<4} p50 {row['p50_ms']:.2f} ms  p99 {row['p99_ms']:.2f} ms  max {row['max_ms']:.2f} ms "
               f"({len(t)} cycles, {ok} predictions, paths on); side by side: without paths p50 "
@@ -243,7 +247,8 @@ def bench_node_cycle(quick: bool) -> list[dict]:
               f"portable p50 {row['portable_p50_ms']:.2f}; previous cycle p50 {row['previous_p50_ms']:.2f} p99 "
               f"{row['previous_p99_ms']:.2f} (p99 ratio {row['p99_vs_previous']:.2f}); without the input monitor p50 "
               f"{row['no_monitor_p50_ms']:.2f} (ratio {row['p50_vs_no_monitor']:.2f}); numpy recursion p50 "
-              f"{row['numpy_recursion_p50_ms']:.2f} (compiled / numpy {row['p50_vs_numpy_recursion']:.3f})", flush=True)
+              f"{row['numpy_recursion_p50_ms']:.2f} (compiled / numpy {row['p50_vs_numpy_recursion']:.3f}); numpy paths p50 "
+              f"{row['numpy_paths_p50_ms']:.2f} (compiled / numpy {row['p50_vs_numpy_paths']:.3f})", flush=True)
     if blas is not None:
         blas.restore_original_limits()
     return out

@@ -16,7 +16,9 @@ changes, scripts/lane_change_duration.py), for keep ``keep_settle_s``. Poses' ya
 of travel along the path. All vehicles at once: one projection per lane (numpy), two interpolations
 (position, tabulated normal) over the concatenated routes, every row in the message's order.
 
-Pure numpy; no ROS. The node writes the poses into ``VehicleIntention.paths`` (ros/cdr_answer.py).
+Pure numpy, the rows of `PathPredictor._rows` compiled when the optional extension _paths.c is built (the
+same paths to rounding: test/test_paths_kernel.py); no ROS. The node writes the poses into
+``VehicleIntention.paths`` (ros/cdr_answer.py).
 """
 from __future__ import annotations
 
@@ -26,6 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .lanes import REL_LEFT, REL_RIGHT, LaneMap
+
+try:
+    from . import _paths                   # the compiled rows (optional)
+except ImportError:                        # pragma: no cover - a build without a C compiler
+    _paths = None
 
 LEFT, RIGHT, KEEP = 0, 1, 2
 ROUTE_AHEAD_M = 400.0         # routes follow successors this far (beyond: straight on)
@@ -199,6 +206,20 @@ class Routes:
                     if cand.size:
                         self.target[a, c] = int(cand[0])
 
+    def kernel_tables(self):
+        """The padded segments, route ends and interpolation tables as _paths.rows reads them (built once)."""
+        kt = self.__dict__.get("_kernel_tabs")
+        if kt is None:
+            proj = np.ascontiguousarray(np.stack([self._pad.real, self._pad.imag, self._pad_cd.real, self._pad_cd.imag,
+                                                  self._pad_s, self._pad_d.real, self._pad_d.imag, self._pad_len,
+                                                  self._pad_th]), dtype=np.float64)
+            ends = np.ascontiguousarray(np.stack([self.start, self.end]), dtype=np.float64)
+            centre = np.ascontiguousarray(np.stack([self.s, self.z.real, self.z.imag]), dtype=np.float64)
+            normal = np.ascontiguousarray(np.stack([self._dir_s, self._normal_z.real, self._normal_z.imag]),
+                                          dtype=np.float64)
+            kt = self.__dict__["_kernel_tabs"] = (proj, ends, centre, normal)
+        return kt
+
     def project(self, lane: np.ndarray, x: np.ndarray, y: np.ndarray):
         """Global arc length, signed lateral offset (left positive) and route direction of points on
         routes ``lane`` (aligned arrays; lane >= 0)."""
@@ -291,6 +312,7 @@ class PathPredictor:
     def __init__(self, lane_map: LaneMap, settings: PathSettings | None = None):
         self.settings = (settings or PathSettings()).validate()
         self.routes = Routes(lane_map)
+        self.compiled = _paths is not None          # the compiled rows (False: numpy's)
 
     def predict(self, lane: np.ndarray, x: np.ndarray, y: np.ndarray, heading: np.ndarray, speed: np.ndarray,
                 prob: np.ndarray, ttlc: np.ndarray | None = None, ok: np.ndarray | None = None,
@@ -334,28 +356,51 @@ class PathPredictor:
                                        tgt[V], order[V], moved[V])
         return PathSet(None, order, count, p, st.step_s, ranked)
 
+    def _lateral_time(self, keep: np.ndarray, ttlc, N: int) -> np.ndarray:
+        """(N, 3) the time left of each row's lateral motion: keep_settle_s for keep, else the expected time to the
+        crossing (default_ttlc_s where unknown) plus lc_half_s, at least one step."""
+        st = self.settings
+        if ttlc is None:
+            tt = np.full(N, st.default_ttlc_s)
+        else:
+            tt = np.where(np.isfinite(ttlc), np.maximum(ttlc, 0.0), st.default_ttlc_s)
+        return np.where(keep, st.keep_settle_s, np.maximum(tt + st.lc_half_s, st.step_s)[:, None])
+
+    def _rows_compiled(self, lane, x, y, heading, speed, ttlc, tr, hr, keep, moved) -> np.ndarray:
+        """`_rows` by _paths.rows: the same arithmetic per path in one loop (lengths and interpolation to rounding)."""
+        st = self.settings
+        N, K = len(lane), st.k
+        r = np.ascontiguousarray(np.where(hr, tr, np.maximum(lane, 0)[:, None]), dtype=np.int64)
+        D = np.ascontiguousarray(self._lateral_time(keep, ttlc, N), dtype=np.float64)
+        proj, ends, centre, normal = self.routes.kernel_tables()
+        settings = np.array([st.step_s, 1.0 if st.keep_offset else 0.0, st.max_offset_m, 1e-6])
+        ranked = np.empty((N, 3, 3 + 7 * K))                   # every element written by the kernel
+        f = np.ascontiguousarray
+        _paths.rows(r, f(keep), f(hr), f(moved, dtype=bool), f(x, dtype=np.float64), f(y, dtype=np.float64),
+                    f(heading, dtype=np.float64), f(speed, dtype=np.float64), D, proj, ends, centre, normal, settings,
+                    ranked, N, ends.shape[1], proj.shape[2], centre.shape[1], normal.shape[1], K)
+        return ranked
+
     def _rows(self, lane, x, y, heading, speed, ttlc, tgt, order, moved) -> np.ndarray:
         """The ranked path blocks (N, 3, 3 + 7 K) of vehicles that all get paths (`predict`)."""
         st = self.settings
         N, K = len(lane), st.k
-        # zeros: the 3 spare slots and the poses' z, qx, qy stay 0
-        ranked = np.zeros((N, 3, 3 + 7 * K))
         # every (vehicle, rank) row is computed (a row without a path follows the vehicle's own lane, or
         # lane 0, and is blanked at the end): (N, 3, K) arrays, no gathering and scattering of rows
         tr = tgt[np.arange(N)[:, None], order]
         hr = tr >= 0
         keep = order == KEEP                                                              # (N, 3)
+        if self.compiled and _paths is not None:
+            return self._rows_compiled(lane, x, y, heading, speed, ttlc, tr, hr, keep, moved)
+        # zeros: the 3 spare slots and the poses' z, qx, qy stay 0
+        ranked = np.zeros((N, 3, 3 + 7 * K))
         r = np.where(hr, tr, np.maximum(lane, 0)[:, None]).reshape(-1)
         z0 = np.repeat(x + 1j * y, 3)
         s0, e0, th = self.routes.project_z(r, z0)
         s0, e0, th = s0.reshape(N, 3), e0.reshape(N, 3), th.reshape(N, 3)
         rel = np.exp(1j * (heading[:, None] - th))                     # the heading relative to the lane
         v = np.maximum(speed, 0.0)[:, None]
-        if ttlc is None:
-            tt = np.full(N, st.default_ttlc_s)
-        else:
-            tt = np.where(np.isfinite(ttlc), np.maximum(ttlc, 0.0), st.default_ttlc_s)
-        D = np.where(keep, st.keep_settle_s, np.maximum(tt + st.lc_half_s, st.step_s)[:, None])
+        D = self._lateral_time(keep, ttlc, N)
         # where the lateral motion ends: a change keeps the vehicle's offset from its lane's centre line
         # (vehicles do not drive on a map's centre lines; a change moves them by the lane spacing)
         if st.keep_offset:

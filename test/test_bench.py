@@ -24,6 +24,7 @@ def test_bench_quick_node_cycle_and_e2e(tmp_path):
         assert 0 < row["portable_p50_ms"] <= row["portable_p99_ms"]
         assert 0 < row["previous_p50_ms"] <= row["previous_p99_ms"] and row["p99_vs_previous"] > 0
         assert 0 < row["numpy_recursion_p50_ms"] <= row["numpy_recursion_p99_ms"]
+        assert 0 < row["numpy_paths_p50_ms"] <= row["numpy_paths_p99_ms"]
     e = d["e2e"]
     assert e["n"] == 20 and e["sent"] == e["answered"] == 200 and e["lost"] == 0
     assert 0 < e["p50_ms"] <= e["p99_ms"]

@@ -42,7 +42,7 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
-from .. import lanes, resample
+from .. import lanes, predicted_paths, resample
 from ..lane_maps import load_lane_map
 from ..lanes import LaneMap, LaneMapError
 from ..models import ModelError, load_model, scorer
@@ -259,7 +259,8 @@ class PredictorShell:
                                       "read and answers written by the Python loops (same bytes, slower; "
                                       "reinstall with a C compiler)")
         missing = [name for name, mod in (("models/_hmm.c", scorer._hmm), ("_resample.c", resample._resample),
-                                          ("_lanes.c", lanes._lanes)) if mod is None]
+                                          ("_lanes.c", lanes._lanes), ("_paths.c", predicted_paths._paths))
+                   if mod is None]
         if missing:
             self.get_logger().warning(f"the core's compiled kernels {missing} are not built: their numpy forms run "
                                       "(the same answers, slower; reinstall with a C compiler)")
