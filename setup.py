@@ -5,6 +5,7 @@ import os
 from setuptools import Extension, find_packages, setup
 
 PACKAGE = "driving_intention"
+HEADERS = ["driving_intention/_buffers.h"]     # shared by the core's C kernels
 
 
 def tree(src, dst_root):
@@ -32,13 +33,13 @@ setup(
     # installs and ros/cdr.py, ros/cdr_answer.py run the same loops in Python
     ext_modules=[Extension(f"{PACKAGE}.ros._wire", ["driving_intention/ros/_wire.c"], optional=True,
                            extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init"]),
-                 Extension(f"{PACKAGE}.models._hmm", ["driving_intention/models/_hmm.c"], optional=True,
+                 Extension(f"{PACKAGE}.models._hmm", ["driving_intention/models/_hmm.c"], optional=True, depends=HEADERS,
                            extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init"]),
-                 Extension(f"{PACKAGE}._resample", ["driving_intention/_resample.c"], optional=True,
+                 Extension(f"{PACKAGE}._resample", ["driving_intention/_resample.c"], optional=True, depends=HEADERS,
                            extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init", "-ffp-contract=off"]),
-                 Extension(f"{PACKAGE}._lanes", ["driving_intention/_lanes.c"], optional=True,
+                 Extension(f"{PACKAGE}._lanes", ["driving_intention/_lanes.c"], optional=True, depends=HEADERS,
                            extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init", "-ffp-contract=off"]),
-                 Extension(f"{PACKAGE}._paths", ["driving_intention/_paths.c"], optional=True,
+                 Extension(f"{PACKAGE}._paths", ["driving_intention/_paths.c"], optional=True, depends=HEADERS,
                            extra_compile_args=["-O2", "-Wall", "-Wno-jump-misses-init", "-ffp-contract=off"])],
     install_requires=["setuptools"],
     zip_safe=False,

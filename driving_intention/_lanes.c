@@ -25,32 +25,12 @@
  * types raise ValueError / TypeError; the kernel never reads or writes outside the buffers (a candidate quad
  * outside the edge table raises too).
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "_buffers.h"
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
 
 #define MAX_QUERY_M 1e15
-
-static int get(PyObject *o, Py_buffer *v, int *have, Py_ssize_t count, int dbl, int writable, const char *what) {
-    if (PyObject_GetBuffer(o, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0)) < 0)
-        return -1;
-    *have = 1;
-    const char *f = v->format ? v->format : "B";
-    if (*f == '<' || *f == '=' || *f == '@')
-        f++;
-    int fits = v->itemsize == 8 && (dbl ? strcmp(f, "d") == 0 : (strcmp(f, "q") == 0 || strcmp(f, "l") == 0));
-    if (!fits) {
-        PyErr_Format(PyExc_TypeError, "locate: %s must be %s", what, dbl ? "float64" : "int64");
-        return -1;
-    }
-    if (count >= 0 && v->len != count * 8) {
-        PyErr_Format(PyExc_ValueError, "locate: %s holds %zd items, %zd expected", what, v->len / 8, count);
-        return -1;
-    }
-    return 0;
-}
 
 static PyObject *locate(PyObject *self, PyObject *args) {
     PyObject *ox, *oy, *og, *ok, *ot, *oe, *oq, *ol, *oo;
@@ -66,11 +46,15 @@ static PyObject *locate(PyObject *self, PyObject *args) {
     Py_buffer b[9];
     int have[9] = {0};
     PyObject *res = NULL;
-    if (get(ox, &b[0], &have[0], N, 1, 0, "x") < 0 || get(oy, &b[1], &have[1], N, 1, 0, "y") < 0 ||
-        get(og, &b[2], &have[2], 5, 1, 0, "grid") < 0 || get(ok, &b[3], &have[3], R, 0, 0, "keys") < 0 ||
-        get(ot, &b[4], &have[4], (R + 1) * Kc, 0, 0, "table") < 0 ||
-        get(oe, &b[5], &have[5], Qd * 20, 1, 0, "edges") < 0 || get(oq, &b[6], &have[6], Qd * 7, 1, 0, "quads") < 0 ||
-        get(ol, &b[7], &have[7], N, 0, 1, "lane") < 0 || get(oo, &b[8], &have[8], 4 * N, 1, 1, "out") < 0)
+    if (di_buffer(ox, &b[0], &have[0], N, DI_F64, 0, "locate", "x") < 0 ||
+        di_buffer(oy, &b[1], &have[1], N, DI_F64, 0, "locate", "y") < 0 ||
+        di_buffer(og, &b[2], &have[2], 5, DI_F64, 0, "locate", "grid") < 0 ||
+        di_buffer(ok, &b[3], &have[3], R, DI_I64, 0, "locate", "keys") < 0 ||
+        di_buffer(ot, &b[4], &have[4], (R + 1) * Kc, DI_I64, 0, "locate", "table") < 0 ||
+        di_buffer(oe, &b[5], &have[5], Qd * 20, DI_F64, 0, "locate", "edges") < 0 ||
+        di_buffer(oq, &b[6], &have[6], Qd * 7, DI_F64, 0, "locate", "quads") < 0 ||
+        di_buffer(ol, &b[7], &have[7], N, DI_I64, 1, "locate", "lane") < 0 ||
+        di_buffer(oo, &b[8], &have[8], 4 * N, DI_F64, 1, "locate", "out") < 0)
         goto done;
     const double *X = b[0].buf, *Y = b[1].buf, *G = b[2].buf, *E = b[5].buf, *QD = b[6].buf;
     const int64_t *keys = b[3].buf, *table = b[4].buf;
@@ -152,9 +136,7 @@ static PyObject *locate(PyObject *self, PyObject *args) {
     Py_INCREF(Py_None);
     res = Py_None;
 done:
-    for (int i = 0; i < 9; i++)
-        if (have[i])
-            PyBuffer_Release(&b[i]);
+    di_release(b, have, 9);
     return res;
 }
 

@@ -31,37 +31,10 @@
  * types raise ValueError / TypeError; the kernel never reads or writes outside the buffers (a route index
  * outside the tables raises too).
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "_buffers.h"
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
-
-enum { KIND_D, KIND_I, KIND_B };
-
-static int get(PyObject *o, Py_buffer *v, int *have, Py_ssize_t count, int kind, int writable, const char *what) {
-    if (PyObject_GetBuffer(o, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0)) < 0)
-        return -1;
-    *have = 1;
-    const char *f = v->format ? v->format : "B";
-    if (*f == '<' || *f == '=' || *f == '@')
-        f++;
-    Py_ssize_t size = kind == KIND_B ? 1 : 8;
-    int fits = v->itemsize == size &&
-               (kind == KIND_D ? strcmp(f, "d") == 0
-                : kind == KIND_I ? (strcmp(f, "q") == 0 || strcmp(f, "l") == 0)
-                                 : (strcmp(f, "?") == 0 || strcmp(f, "B") == 0));
-    if (!fits) {
-        PyErr_Format(PyExc_TypeError, "rows: %s must be %s", what,
-                     kind == KIND_D ? "float64" : kind == KIND_I ? "int64" : "bool or uint8");
-        return -1;
-    }
-    if (v->len != count * size) {
-        PyErr_Format(PyExc_ValueError, "rows: %s holds %zd items, %zd expected", what, v->len / size, count);
-        return -1;
-    }
-    return 0;
-}
 
 /* np.interp of one point on an increasing table xp (n >= 2), the index hint updated (the points of a path
  * are near each other): the value at x from the segment [xp[j], xp[j+1]] holding it */
@@ -129,21 +102,16 @@ static PyObject *rows(PyObject *self, PyObject *args) {
     int have[15] = {0};
     PyObject *res = NULL;
     const Py_ssize_t L = 3 + 7 * K;
-    if (get(o[0], &b[0], &have[0], 3 * N, KIND_I, 0, "lane") < 0 ||
-        get(o[1], &b[1], &have[1], 3 * N, KIND_B, 0, "keep") < 0 ||
-        get(o[2], &b[2], &have[2], 3 * N, KIND_B, 0, "has") < 0 ||
-        get(o[3], &b[3], &have[3], N, KIND_B, 0, "moved") < 0 ||
-        get(o[4], &b[4], &have[4], N, KIND_D, 0, "x") < 0 || get(o[5], &b[5], &have[5], N, KIND_D, 0, "y") < 0 ||
-        get(o[6], &b[6], &have[6], N, KIND_D, 0, "heading") < 0 ||
-        get(o[7], &b[7], &have[7], N, KIND_D, 0, "speed") < 0 ||
-        get(o[8], &b[8], &have[8], 3 * N, KIND_D, 0, "D") < 0 ||
-        get(o[9], &b[9], &have[9], 9 * NL * S, KIND_D, 0, "proj") < 0 ||
-        get(o[10], &b[10], &have[10], 2 * NL, KIND_D, 0, "ends") < 0 ||
-        get(o[11], &b[11], &have[11], 3 * M, KIND_D, 0, "centre") < 0 ||
-        get(o[12], &b[12], &have[12], 3 * M2, KIND_D, 0, "normal") < 0 ||
-        get(o[13], &b[13], &have[13], 4, KIND_D, 0, "settings") < 0 ||
-        get(o[14], &b[14], &have[14], N * 3 * L, KIND_D, 1, "out") < 0)
-        goto done;
+    static const struct { int n; int kind; int wr; const char *what; } arg[15] = {
+        {3, DI_I64, 0, "lane"}, {3, DI_BYTE, 0, "keep"}, {3, DI_BYTE, 0, "has"}, {1, DI_BYTE, 0, "moved"},
+        {1, DI_F64, 0, "x"}, {1, DI_F64, 0, "y"}, {1, DI_F64, 0, "heading"}, {1, DI_F64, 0, "speed"},
+        {3, DI_F64, 0, "D"}, {0, DI_F64, 0, "proj"}, {0, DI_F64, 0, "ends"}, {0, DI_F64, 0, "centre"},
+        {0, DI_F64, 0, "normal"}, {0, DI_F64, 0, "settings"}, {0, DI_F64, 1, "out"}};
+    const Py_ssize_t fixed[15] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 9 * NL * S, 2 * NL, 3 * M, 3 * M2, 4, N * 3 * L};
+    for (int i = 0; i < 15; i++)                   /* per-vehicle arrays: n x N items; tables: their sizes */
+        if (di_buffer(o[i], &b[i], &have[i], arg[i].n ? arg[i].n * N : fixed[i], arg[i].kind, arg[i].wr, "rows",
+                      arg[i].what) < 0)
+            goto done;
     const int64_t *lane = b[0].buf;
     const unsigned char *keep = b[1].buf, *has = b[2].buf, *moved = b[3].buf;
     const double *X = b[4].buf, *Y = b[5].buf, *H = b[6].buf, *V = b[7].buf, *DD = b[8].buf, *P = b[9].buf,
@@ -258,9 +226,7 @@ static PyObject *rows(PyObject *self, PyObject *args) {
     Py_INCREF(Py_None);
     res = Py_None;
 done:
-    for (int i = 0; i < 15; i++)
-        if (have[i])
-            PyBuffer_Release(&b[i]);
+    di_release(b, have, 15);
     return res;
 }
 

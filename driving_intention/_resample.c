@@ -20,8 +20,7 @@
  * Only the buffer protocol and the stable parts of the C API are used (no numpy headers). Wrong sizes or
  * types raise ValueError / TypeError; the kernel never reads or writes outside the buffers.
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "_buffers.h"
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -30,26 +29,6 @@
 #define EXACT_TOL 1e-3
 #define MAX_SUB 64
 enum { X, Y, COS, SIN, SPEED };
-
-static int get(PyObject *o, Py_buffer *v, int *have, Py_ssize_t count, int dbl, int writable, const char *what) {
-    if (PyObject_GetBuffer(o, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0)) < 0)
-        return -1;
-    *have = 1;
-    const char *f = v->format ? v->format : "B";
-    if (*f == '<' || *f == '=' || *f == '@')
-        f++;
-    int fits = dbl ? (v->itemsize == 8 && strcmp(f, "d") == 0)
-                   : (v->itemsize == 1 && (strcmp(f, "?") == 0 || strcmp(f, "B") == 0));
-    if (!fits) {
-        PyErr_Format(PyExc_TypeError, "states: %s must be %s", what, dbl ? "float64" : "bool or uint8");
-        return -1;
-    }
-    if (v->len != count * v->itemsize) {
-        PyErr_Format(PyExc_ValueError, "states: %s holds %zd items, %zd expected", what, v->len / v->itemsize, count);
-        return -1;
-    }
-    return 0;
-}
 
 /* a sum in numpy's order (its pairwise summation of a contiguous row of at most 128 values: eight partial
  * sums from 8 values on), so that the means are numpy's to the last bit */
@@ -87,9 +66,11 @@ static PyObject *states(PyObject *self, PyObject *args) {
     Py_buffer b[5];
     int have[5] = {0, 0, 0, 0, 0};
     PyObject *res = NULL;
-    if (get(ot, &b[0], &have[0], P * K, 1, 0, "t") < 0 || get(ov, &b[1], &have[1], P * K * V, 1, 0, "vals") < 0 ||
-        get(oq, &b[2], &have[2], P, 1, 0, "q") < 0 || get(oo, &b[3], &have[3], 5 * P, 1, 1, "out") < 0 ||
-        get(of, &b[4], &have[4], 3 * P, 0, 1, "flags") < 0)
+    if (di_buffer(ot, &b[0], &have[0], P * K, DI_F64, 0, "states", "t") < 0 ||
+        di_buffer(ov, &b[1], &have[1], P * K * V, DI_F64, 0, "states", "vals") < 0 ||
+        di_buffer(oq, &b[2], &have[2], P, DI_F64, 0, "states", "q") < 0 ||
+        di_buffer(oo, &b[3], &have[3], 5 * P, DI_F64, 1, "states", "out") < 0 ||
+        di_buffer(of, &b[4], &have[4], 3 * P, DI_BYTE, 1, "states", "flags") < 0)
         goto done;
     const double *T = b[0].buf, *VA = b[1].buf, *Q = b[2].buf;
     double *out = b[3].buf;
@@ -185,9 +166,7 @@ static PyObject *states(PyObject *self, PyObject *args) {
     Py_INCREF(Py_None);
     res = Py_None;
 done:
-    for (int i = 0; i < 5; i++)
-        if (have[i])
-            PyBuffer_Release(&b[i]);
+    di_release(b, have, 5);
     return res;
 }
 

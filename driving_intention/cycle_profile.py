@@ -40,8 +40,7 @@ STAGES = [
     ("time to lane change", "driving_intention.models.scorer", "dec.time_to_change", "scoring + decision"),
     ("input monitor", "driving_intention.online.input_monitor", "InputMonitor.add", "answer"),
     ("paths", "driving_intention.online.predictor", "OnlinePredictor._add_paths", "update"),
-    ("projection on routes", "driving_intention.predicted_paths", "Routes.project_z", "paths"),
-    ("points along routes", "driving_intention.predicted_paths", "Routes.point", "paths"),
+    ("path rows (projection, points, poses)", "driving_intention.predicted_paths", "PathPredictor._rows", "paths"),
     ("evict", "driving_intention.online.predictor", "OnlinePredictor._evict", "update"),
     ("answer bytes", "driving_intention.cycle_profile", "_encode", None),
 ]

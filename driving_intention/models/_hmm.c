@@ -24,8 +24,7 @@
  * Only the buffer protocol and the stable parts of the C API are used (no numpy headers). Wrong sizes
  * or types raise ValueError / TypeError; the kernel never reads or writes outside the buffers.
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "../_buffers.h"
 #include <float.h>
 #include <math.h>
 #include <stdint.h>
@@ -42,38 +41,7 @@ typedef struct {
     int have[7];
 } views;
 
-static void release(views *V) {
-    for (int i = 0; i < 7; i++)
-        if (V->have[i])
-            PyBuffer_Release(&V->v[i]);
-}
-
-/* a C-contiguous buffer of `count` items of one kind: 'd' float64, 'i' int64, 'b' one byte (bool, uint8);
- * writable if asked */
-static int view(PyObject *o, views *V, int i, Py_ssize_t count, char kind, int writable, const char *what) {
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(o, &V->v[i], flags) < 0)
-        return -1;
-    V->have[i] = 1;
-    const char *f = V->v[i].format ? V->v[i].format : "B";
-    if (*f == '<' || *f == '=' || *f == '@')
-        f++;
-    int fits = kind == 'd' ? (V->v[i].itemsize == 8 && strcmp(f, "d") == 0)
-             : kind == 'i' ? (V->v[i].itemsize == 8 && (strcmp(f, "q") == 0 || strcmp(f, "l") == 0))
-                           : (V->v[i].itemsize == 1 && (strcmp(f, "?") == 0 || strcmp(f, "B") == 0));
-    if (!fits) {
-        PyErr_Format(PyExc_TypeError, "suffix: %s has items of format %s (%zd bytes), %s expected", what,
-                     V->v[i].format ? V->v[i].format : "B", V->v[i].itemsize,
-                     kind == 'd' ? "float64" : kind == 'i' ? "int64" : "bool or uint8");
-        return -1;
-    }
-    if (count >= 0 && V->v[i].len != count * V->v[i].itemsize) {
-        PyErr_Format(PyExc_ValueError, "suffix: %s holds %zd items, %zd expected", what,
-                     V->v[i].len / V->v[i].itemsize, count);
-        return -1;
-    }
-    return 0;
-}
+static void release(views *V) { di_release(V->v, V->have, 7); }
 
 static PyObject *scale(PyObject *self, PyObject *args) {
     PyObject *olb, *ook, *od, *om;
@@ -86,8 +54,10 @@ static PyObject *scale(PyObject *self, PyObject *args) {
     }
     views V;
     memset(&V, 0, sizeof V);
-    if (view(olb, &V, 0, N * T * C * Q, 'd', 0, "logb") < 0 || view(ook, &V, 1, N * T, 'b', 0, "ok") < 0 ||
-        view(od, &V, 2, N * T * C * Q, 'd', 1, "d") < 0 || view(om, &V, 3, N * T * C, 'd', 1, "m") < 0) {
+    if (di_buffer(olb, &V.v[0], &V.have[0], N * T * C * Q, DI_F64, 0, "scale", "logb") < 0 ||
+        di_buffer(ook, &V.v[1], &V.have[1], N * T, DI_BYTE, 0, "scale", "ok") < 0 ||
+        di_buffer(od, &V.v[2], &V.have[2], N * T * C * Q, DI_F64, 1, "scale", "d") < 0 ||
+        di_buffer(om, &V.v[3], &V.have[3], N * T * C, DI_F64, 1, "scale", "m") < 0) {
         release(&V);
         return NULL;
     }
@@ -130,15 +100,18 @@ static PyObject *suffix(PyObject *self, PyObject *args) {
     }
     views V;
     memset(&V, 0, sizeof V);
-    if (view(ost, &V, 5, -1, 'i', 0, "starts") < 0)
+    if (di_buffer(ost, &V.v[5], &V.have[5], -1, DI_I64, 0, "suffix", "starts") < 0)
         goto fail;
     Py_ssize_t nk = V.v[5].len / 8;
     if (nk < 1 || nk > MAX_K) {
         PyErr_SetString(PyExc_ValueError, "suffix: starts must hold 1 to 64 values");
         goto fail;
     }
-    if (view(ob, &V, 0, N * T * C * Q, 'd', 0, "b") < 0 || view(om, &V, 1, N * T * C, 'd', 0, "m") < 0 || view(otr, &V, 3, C * Q * Q, 'd', 0, "trans") < 0 ||
-        view(opi, &V, 4, T * C * Q, 'd', 0, "pis") < 0 || view(oout, &V, 6, N * C * nk, 'd', 1, "out") < 0)
+    if (di_buffer(ob, &V.v[0], &V.have[0], N * T * C * Q, DI_F64, 0, "suffix", "b") < 0 ||
+        di_buffer(om, &V.v[1], &V.have[1], N * T * C, DI_F64, 0, "suffix", "m") < 0 ||
+        di_buffer(otr, &V.v[3], &V.have[3], C * Q * Q, DI_F64, 0, "suffix", "trans") < 0 ||
+        di_buffer(opi, &V.v[4], &V.have[4], T * C * Q, DI_F64, 0, "suffix", "pis") < 0 ||
+        di_buffer(oout, &V.v[6], &V.have[6], N * C * nk, DI_F64, 1, "suffix", "out") < 0)
         goto fail;
     const double *b = V.v[0].buf, *m = V.v[1].buf, *A = V.v[3].buf, *pis = V.v[4].buf;
     const int64_t *st = V.v[5].buf;
