@@ -6,9 +6,9 @@ middleware (Fast DDS's receive, event and discovery threads, rclpy's): while the
 send a 370 kB answer out on the same core, they evict the cycle's code and data from that core's caches.
 ``cpu_affinity: "1"`` pins the spinning thread to core 1 and moves every other thread of the process to the
 cores the process may use minus core 1 (left where it is if none remains); threads the middleware starts
-later are moved when the node next looks (every 2 s). On the 2-core VM of docs/performance.md this took the
-end-to-end p99 at 200 vehicles from 9.8-11.0 ms to 7.9-8.1 ms (`driving-intention bench --only e2e`: the
-`e2e_pinned` run next to the unpinned one).
+later are moved when the node next looks (every 2 s). On the 2-core VM of docs/performance.md, with the events
+executor, this kept the end-to-end p99 at 200 vehicles at 7.6-9.5 ms in six runs against 9.0-13.1 ms unpinned
+(`scripts/e2e_alternating.py`; `driving-intention bench --only e2e` runs `e2e_pinned` next to the unpinned ones).
 
 The text is the core list of ``taskset -c``: "1", "0,2", "2-3", "0-1,4"; "" = not pinned.
 """
