@@ -46,16 +46,16 @@ import numpy as np
 LANE_MAP_FORMAT = "driving_intention/lane_map"
 LANE_MAP_VERSION = 1
 
-# relation codes of LaneMap.relation / relation_matrix
-REL_OTHER, REL_SAME, REL_LEFT, REL_RIGHT = 0, 1, 2, 3
-
-NGSIM_LANE_WIDTH_M = 3.6576  # 12 ft
-MAX_MAP_M = 1e8              # |coordinate| of a lane map point (a larger one is a unit or parsing error)
 try:
     from . import _lanes                   # the compiled search of locate (optional)
 except ImportError:                        # pragma: no cover - a build without a C compiler
     _lanes = None
 
+# relation codes of LaneMap.relation / relation_matrix
+REL_OTHER, REL_SAME, REL_LEFT, REL_RIGHT = 0, 1, 2, 3
+
+NGSIM_LANE_WIDTH_M = 3.6576  # 12 ft
+MAX_MAP_M = 1e8              # |coordinate| of a lane map point (a larger one is a unit or parsing error)
 MAX_QUERY_M = 1e15           # query points beyond this are off every map (and off the integer grid)
 MAX_GRID_CELLS = 5_000_000   # grid cells the quads may cover (a bigger index is a degenerate map, not a road)
 CROSSING_TOL_M = 0.05        # bounds that cross each other by less than this are taken as touching

@@ -126,3 +126,11 @@ def test_scale_marks_unused_steps_and_bad_arguments_raise():
         hmm.scale(logb, ok, d, m, 2, 3, 2, 3)
     with pytest.raises(TypeError):
         hmm.scale(logb, ok.astype(np.int64), d, m, 2, 3, 2, 2)
+
+
+def test_more_states_than_the_kernel_holds_run_the_numpy_recursion(rng, monkeypatch):
+    # 70 states: beyond the kernel's 64, the scorer takes numpy's recursion instead of raising
+    sc = _scorer(70, 2, rng)
+    logb = rng.normal(-3, 1, (5, 9, 2, 70))
+    got = sc.suffix_loglik(logb, None, [9, 1])
+    np.testing.assert_allclose(got, _numpy(sc, logb, None, [9, 1], monkeypatch), rtol=1e-12)

@@ -34,8 +34,7 @@ try:
     from . import _hmm                     # the compiled backward recursion (optional)
 except ImportError:                        # pragma: no cover - a build without a C compiler
     _hmm = None
-
-
+HMM_KERNEL_MAX = (64, 256, 64)   # the compiled recursion's most states, steps and suffixes (more: numpy's)
 
 LOG_2PI = np.log(2 * np.pi)
 UNDERFLOW = 1e-250     # a scaled recursion's scale below this: the row is redone in log space
@@ -208,7 +207,8 @@ class Scorer:
                 ok = np.isfinite(logb.reshape(N, T, C * Q).sum(axis=2))
             if present is not None:
                 ok &= np.asarray(present, bool)
-        if self.compiled and _hmm is not None:
+        if self.compiled and _hmm is not None and Q <= HMM_KERNEL_MAX[0] and T <= HMM_KERNEL_MAX[1] \
+                and len(ks) <= HMM_KERNEL_MAX[2]:
             res = self._suffix_compiled(logb, ok, ks)
         elif Q <= BLOCK_MAX_Q:
             res = self._suffix_block(logb, ok, ks)
