@@ -335,15 +335,6 @@ def e2e_client(cli, in_topic: str, out_topic: str, msgs: list, rate_hz: float, l
     return len(sent)
 
 
-def _threads_to(cores) -> None:
-    """Every thread of this process (and those they start) on ``cores``."""
-    for name in os.listdir("/proc/self/task"):
-        try:
-            os.sched_setaffinity(int(name), cores)
-        except (ProcessLookupError, PermissionError):
-            pass
-
-
 def pinned_core() -> int | None:
     """The core the pinned end-to-end run gives the node's prediction thread (the last this process may use);
     None on a single core or where threads cannot be pinned."""
@@ -359,6 +350,7 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
     there, its middleware threads on the other cores) and this client process is kept off that core, as a
     deployment that gives the predictor a core of its own."""
     from . import ros_env
+    from .ros import affinity
     domain = ros_env.apply()
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -385,7 +377,7 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
     with Predictor(params, domain_id=domain) as node:
         node.wait_ready()
         if own_cores is not None:                # the client's threads off the node's core (the node started first:
-            _threads_to(own_cores - {pin})       # a child inherits the affinity)
+            affinity.move_all(own_cores - {pin})  # a child inherits the affinity)
         rss0 = rss_mb(node.proc.pid)
         cli = rclpy.create_node(f"bench_client_{os.getpid()}")
         node_ms: list = []                       # the node's own callback time, from its diagnostics
@@ -411,7 +403,7 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
         cli.destroy_node()
     rclpy.try_shutdown()
     if own_cores is not None:
-        _threads_to(own_cores)
+        affinity.move_all(own_cores)
     e2e = {"n": n, "rate_hz": rate_hz, "duration_s": duration,
            "executor": executor, "cpu_affinity": params.get("cpu_affinity", ""),
            "measured": "publish of the serialized input -> the answer's bytes received by a raw rclpy subscription",

@@ -56,6 +56,26 @@ def check_cores(text: str) -> frozenset:
     return cores
 
 
+def thread_ids() -> list[int]:
+    """The native ids of this process's threads."""
+    return [int(name) for name in os.listdir("/proc/self/task")]
+
+
+def set_cores(tid: int, cores) -> bool:
+    """Thread ``tid`` on ``cores``; False when it ended meanwhile or may not be moved."""
+    try:
+        os.sched_setaffinity(tid, cores)
+    except (ProcessLookupError, PermissionError):
+        return False
+    return True
+
+
+def move_all(cores) -> None:
+    """Every thread of this process (and so the threads they start) on ``cores``."""
+    for tid in thread_ids():
+        set_cores(tid, cores)
+
+
 class ThreadPinning:
     """Pins the calling thread (the one that spins the executor) to ``cores`` and the process's other threads to
     the remaining allowed cores; `apply` again moves threads started since."""
@@ -70,22 +90,15 @@ class ThreadPinning:
     def apply(self) -> int:
         """Pin the threads not seen before; returns how many were moved (threads that end meanwhile are skipped)."""
         moved = 0
-        for name in os.listdir("/proc/self/task"):
-            tid = int(name)
+        for tid in thread_ids():
             if tid in self._seen:
                 continue
-            try:
-                if tid == self.main:
-                    os.sched_setaffinity(tid, self.cores)
-                elif self.rest:
-                    os.sched_setaffinity(tid, self.rest)
-                else:
-                    self._seen.add(tid)
-                    continue
-            except (ProcessLookupError, PermissionError):
+            if tid != self.main and not self.rest:       # no core left for it: left where it is
+                self._seen.add(tid)
                 continue
-            self._seen.add(tid)
-            moved += 1
+            if set_cores(tid, self.cores if tid == self.main else self.rest):
+                self._seen.add(tid)
+                moved += 1
         return moved
 
     def describe(self) -> str:

@@ -50,7 +50,6 @@ from ..models.input_ranges import data_names
 from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlinePredictor
 from ..paths import default_model_path, resolve
 from . import affinity, cdr, convert
-from .affinity import parse_cores
 from .cdr_answer import encode_answer
 from .parameters import (INPUT_TYPES, PARAMETERS, READ_ONLY, RENAMED, StartupError, _typed, check,  # noqa: F401
                          qos, typed_parameters)
@@ -537,7 +536,7 @@ class PredictorShell:
         """cpu_affinity: this thread (it spins the executor, so it runs the cycle) on those cores, the others on
         the rest (ros/affinity.py); called again by the 2 s timer for threads the middleware starts later."""
         if self._pinning is None:
-            cores = parse_cores(self.params["cpu_affinity"])
+            cores = affinity.parse_cores(self.params["cpu_affinity"])
             if not cores:
                 return
             if not affinity.supported():
