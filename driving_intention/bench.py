@@ -52,10 +52,10 @@ def machine() -> dict:
             "numpy": np.__version__}
     info["wire_loops"] = ("compiled (ros/_wire.c)" if importlib.util.find_spec("driving_intention.ros._wire")
                           else "Python (ros/_wire.c not built)")
-    info["hmm_recursion"] = ("compiled (models/_hmm.c)" if importlib.util.find_spec("driving_intention.models._hmm")
-                             else "numpy (models/_hmm.c not built)")
-    info["core_kernels"] = {name: ("compiled" if importlib.util.find_spec(f"driving_intention.{name}") else "numpy")
-                            for name in ("_resample", "_lanes", "_paths")}
+    from .kernels import built
+    k = built()
+    info["hmm_recursion"] = "compiled (models/_hmm.c)" if k.pop("models/_hmm.c") else "numpy (models/_hmm.c not built)"
+    info["core_kernels"] = {name[:-2]: "compiled" if ok else "numpy" for name, ok in k.items()}
     try:
         for line in open("/proc/cpuinfo"):
             if line.startswith("model name"):

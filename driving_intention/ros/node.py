@@ -42,10 +42,10 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
-from .. import lanes, predicted_paths, resample
+from .. import kernels
 from ..lane_maps import load_lane_map
 from ..lanes import LaneMap, LaneMapError
-from ..models import ModelError, load_model, scorer
+from ..models import ModelError, load_model
 from ..models.input_ranges import data_names
 from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlinePredictor
 from ..paths import default_model_path, resolve
@@ -257,9 +257,7 @@ class PredictorShell:
             self.get_logger().warning("the wire format's compiled loops (ros/_wire.c) are not built: messages are "
                                       "read and answers written by the Python loops (same bytes, slower; "
                                       "reinstall with a C compiler)")
-        missing = [name for name, mod in (("models/_hmm.c", scorer._hmm), ("_resample.c", resample._resample),
-                                          ("_lanes.c", lanes._lanes), ("_paths.c", predicted_paths._paths))
-                   if mod is None]
+        missing = [name for name, ok in kernels.built().items() if not ok]
         if missing:
             self.get_logger().warning(f"the core's compiled kernels {missing} are not built: their numpy forms run "
                                       "(the same answers, slower; reinstall with a C compiler)")
