@@ -366,11 +366,11 @@ class PathPredictor:
             tt = np.where(np.isfinite(ttlc), np.maximum(ttlc, 0.0), st.default_ttlc_s)
         return np.where(keep, st.keep_settle_s, np.maximum(tt + st.lc_half_s, st.step_s)[:, None])
 
-    def _rows_compiled(self, lane, x, y, heading, speed, ttlc, tr, hr, keep, moved) -> np.ndarray:
+    def _rows_compiled(self, routes, x, y, heading, speed, ttlc, hr, keep, moved) -> np.ndarray:
         """`_rows` by _paths.rows: the same arithmetic per path in one loop (lengths and interpolation to rounding)."""
         st = self.settings
-        N, K = len(lane), st.k
-        r = np.ascontiguousarray(np.where(hr, tr, np.maximum(lane, 0)[:, None]), dtype=np.int64)
+        N, K = len(routes), st.k
+        r = np.ascontiguousarray(routes, dtype=np.int64)
         D = np.ascontiguousarray(self._lateral_time(keep, ttlc, N), dtype=np.float64)
         proj, ends, centre, normal = self.routes.kernel_tables()
         settings = np.array([st.step_s, 1.0 if st.keep_offset else 0.0, st.max_offset_m, 1e-6])
@@ -390,11 +390,12 @@ class PathPredictor:
         tr = tgt[np.arange(N)[:, None], order]
         hr = tr >= 0
         keep = order == KEEP                                                              # (N, 3)
+        routes = np.where(hr, tr, np.maximum(lane, 0)[:, None])                          # (N, 3) each row's route
         if self.compiled and _paths is not None:
-            return self._rows_compiled(lane, x, y, heading, speed, ttlc, tr, hr, keep, moved)
+            return self._rows_compiled(routes, x, y, heading, speed, ttlc, hr, keep, moved)
         # zeros: the 3 spare slots and the poses' z, qx, qy stay 0
         ranked = np.zeros((N, 3, 3 + 7 * K))
-        r = np.where(hr, tr, np.maximum(lane, 0)[:, None]).reshape(-1)
+        r = routes.reshape(-1)
         z0 = np.repeat(x + 1j * y, 3)
         s0, e0, th = self.routes.project_z(r, z0)
         s0, e0, th = s0.reshape(N, 3), e0.reshape(N, 3), th.reshape(N, 3)
