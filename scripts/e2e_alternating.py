@@ -32,18 +32,18 @@ def main() -> int:
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
     core = bench.pinned_core()
-    variants = [("single_threaded", None), ("events", None)]
+    variants = [("single_threaded", "single_threaded", None), ("events", "events", None)]
     if core is not None:
-        variants += [("single_threaded", core), ("events", core)]
+        variants += [("single_threaded_pinned", "single_threaded", core), ("events_pinned", "events", core)]
     else:
         print("one core (or no thread affinity here): the pinned variants are left out", flush=True)
-    runs: dict = {f"{ex}{'' if pin is None else '_pinned'}": [] for ex, pin in variants}
+    runs: dict = {name: [] for name, _, _ in variants}
     t0 = time.time()
     for r in range(a.rounds):
         order = variants[r % len(variants):] + variants[:r % len(variants)]
-        for ex, pin in order:
+        for name, ex, pin in order:
             e2e, _ = bench.bench_e2e(True, n=a.vehicles, executor=ex, pin=pin)
-            runs[f"{ex}{'' if pin is None else '_pinned'}"].append(e2e)
+            runs[name].append(e2e)
     out = {"machine": bench.machine(), "vehicles": a.vehicles, "rounds": a.rounds, "pinned_core": core,
            "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t0)), "runs": runs, "median": {}}
     print(f"\n{a.vehicles} vehicles at 10 Hz, {a.rounds} rounds in rotation, medians:")
