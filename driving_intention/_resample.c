@@ -177,4 +177,12 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_resample", NULL, -1, methods};
 
-PyMODINIT_FUNC PyInit__resample(void) { return PyModule_Create(&module); }
+/* the limit, for the caller to choose the numpy form beyond it (resample.py) */
+PyMODINIT_FUNC PyInit__resample(void) {
+    PyObject *mod = PyModule_Create(&module);
+    if (mod && PyModule_AddIntConstant(mod, "MAX_SUB_TIMES", MAX_SUB) < 0) {
+        Py_DECREF(mod);
+        return NULL;
+    }
+    return mod;
+}

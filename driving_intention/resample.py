@@ -77,7 +77,7 @@ def states_at(t: np.ndarray, vals: np.ndarray, q: np.ndarray, smooth_s: float, m
     q = np.asarray(q, dtype=np.float64)
     P, K = t.shape
     n = n_sub_steps(smooth_s, sub_dt)
-    if _resample is not None and K >= 1 and n <= 64 and np.shape(vals)[-1] >= 5:
+    if _resample is not None and K >= 1 and n <= _resample.MAX_SUB_TIMES and np.shape(vals)[-1] >= 5:
         return _states_compiled(t, vals, q, n, sub_dt, max_gap_s, max_extrapolation_s)
     return _states_numpy(t, vals, q, n, sub_dt, max_gap_s, max_extrapolation_s)
 

@@ -5,11 +5,18 @@
  * log-likelihoods to rounding: test/test_hmm_kernel.py checks the two against each other and against
  * the log-space recursion).
  *
- *   suffix(logb, ok, trans, pis, starts, out, N, T, C, Q)
+ *   scale(logb, ok, d, m, N, T, C, Q)
+ *       Each step's emissions scaled to a maximum of 1 over the states (the caller then takes exp(d) in
+ *       one vectorised pass):
+ *         logb   (N, T, C, Q) float64  log emission densities
+ *         ok     (N, T)       uint8    the steps to use
+ *         d      (N, T, C, Q) float64  written: logb - m (0 at a step not used: log b = 0 there)
+ *         m      (N, T, C)    float64  written: the maximum over the states (0 at a step not used)
+ *
+ *   suffix(b, m, trans, pis, starts, out, N, T, C, Q)
  *       The log-likelihoods of the windows' suffixes under every component, one scaled backward
  *       recursion per (window, component):
- *         logb   (N, T, C, Q) float64  log emission densities
- *         ok     (N, T)       uint8    the steps to use (a step not used contributes log b = 0)
+ *         b, m                         exp(d) and m of `scale`
  *         trans  (C, Q, Q)    float64  transition matrices
  *         pis    (T, C, Q)    float64  the state distribution after t unobserved steps (startprob A^t)
  *         starts (nk,)        int64    the first step t_j = T - k_j of each suffix (0 <= t_j < T)
@@ -245,4 +252,14 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_hmm", NULL, -1, methods};
 
-PyMODINIT_FUNC PyInit__hmm(void) { return PyModule_Create(&module); }
+/* the limits, for the caller to choose the numpy recursion beyond them (models/scorer.py) */
+PyMODINIT_FUNC PyInit__hmm(void) {
+    PyObject *mod = PyModule_Create(&module);
+    if (mod && (PyModule_AddIntConstant(mod, "MAX_STATES", MAX_Q) < 0 ||
+                PyModule_AddIntConstant(mod, "MAX_STEPS", MAX_T) < 0 ||
+                PyModule_AddIntConstant(mod, "MAX_SUFFIXES", MAX_K) < 0)) {
+        Py_DECREF(mod);
+        return NULL;
+    }
+    return mod;
+}

@@ -34,7 +34,6 @@ try:
     from . import _hmm                     # the compiled backward recursion (optional)
 except ImportError:                        # pragma: no cover - a build without a C compiler
     _hmm = None
-HMM_KERNEL_MAX = (64, 256, 64)   # the compiled recursion's most states, steps and suffixes (more: numpy's)
 
 LOG_2PI = np.log(2 * np.pi)
 UNDERFLOW = 1e-250     # a scaled recursion's scale below this: the row is redone in log space
@@ -207,8 +206,8 @@ class Scorer:
                 ok = np.isfinite(logb.reshape(N, T, C * Q).sum(axis=2))
             if present is not None:
                 ok &= np.asarray(present, bool)
-        if self.compiled and _hmm is not None and Q <= HMM_KERNEL_MAX[0] and T <= HMM_KERNEL_MAX[1] \
-                and len(ks) <= HMM_KERNEL_MAX[2]:
+        if self.compiled and _hmm is not None and Q <= _hmm.MAX_STATES and T <= _hmm.MAX_STEPS \
+                and len(ks) <= _hmm.MAX_SUFFIXES:             # (beyond the kernel's limits: numpy's recursion)
             res = self._suffix_compiled(logb, ok, ks)
         elif Q <= BLOCK_MAX_Q:
             res = self._suffix_block(logb, ok, ks)
