@@ -11,7 +11,8 @@
                                --out FILE.yaml
     driving-intention bag      --data DIR --out BAG [--storage mcap|sqlite3] [--lane-map FILE]
                                [--rate HZ] [--jitter-ms J] [--drop P] [--latency-jitter-ms L] [--seed S]
-                               [--input-type tracked_vehicles|odometry]
+                               [--input-type tracked_vehicles|odometry] [--white-m W] [--drift-m D]
+                               [--drift-tau-s TAU] [--heading-deg H] [--speed-mps V] [--no-covariance]
     driving-intention replay   BAG --json OUT.json [--rate R | --fast] [--plots DIR] [--model MODEL.npz]
     driving-intention feeds    --data DIR [--feed NAME ...] [--folds 5] [--out-dir .cache/feeds] [--json OUT.json]
     driving-intention simulate --out DIR [--minutes M] [--seed S] [--lanes N --speed-kmh V --bend-m B --no-ramps --demand D]

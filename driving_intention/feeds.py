@@ -5,9 +5,10 @@
 
 Real feeds are not the data's exact 10 Hz: trackers run at 15 / 12.5 / 20 Hz, V2X (SAE J2735 BSM) is a
 nominal 10 Hz with 5-20 % packet loss and tens of ms of latency jitter, each vehicle on its own clock
-phase. For a dataset folder and a list of feed variants (`VARIANTS`, or custom ones
-``name:rate=15,jitter_ms=10,drop=0.05,latency_jitter_ms=40,input_type=odometry,seed=3``) this runs, per
-fold of EVALUATION.md's split (md5 of the scene / vehicle id mod K, as ``driving-intention cv``):
+phase. Nor are their positions NGSIM's: a tracker's wander by 0.1-0.5 m from frame to frame, a GNSS-based
+V2X unit's drift by 1-2 m over tens of seconds, headings are off by degrees, and the messages' covariances
+may or may not say so. For a dataset folder and a list of feed variants this runs, per fold of
+EVALUATION.md's split (md5 of the scene / vehicle id mod K, as ``driving-intention cv``):
 
 1. train a model with the config (default: the bundled default config/train/default.yaml) on the other
    folds -- cached on disk under ``--out-dir/models``, keyed by the data (file names, sizes, mtimes), the
@@ -16,8 +17,18 @@ fold of EVALUATION.md's split (md5 of the scene / vehicle id mod K, as ``driving
    complete; the feed's seed + the fold number seeds it);
 3. replay it through the INSTALLED predictor node (ros/replay.py, ``--fast``) with that fold's model.
 
+The variants (``--feed``, repeatable): a name of `VARIANTS` (timing: rates, jitter, loss, de-synchronised
+Odometry) or of `NOISE_VARIANTS` (measurement errors of ``estimation.error_model.ErrorModel`` at the data's
+own times: ``white0.1`` ... ``white1.0`` a tracker's white position error with heading error,
+``drift0.5`` ... ``drift1.5`` a GNSS receiver's drifting one (20 s correlation time), ``*_nocov`` the same
+with the covariances left zero); a group, ``timing`` (all of VARIANTS, the default without --feed) or
+``noise`` (``exact`` and all of NOISE_VARIANTS); or a custom one,
+``name:rate=15,jitter_ms=10,drop=0.05,latency_jitter_ms=40,input_type=odometry,seed=3`` with, for errors,
+``white_m=0.3,drift_m=1.0,drift_tau_s=20,heading_deg=1,speed_mps=0.2,covariance=false`` (covariance:
+true / false / 1 / 0; unnamed keys keep the exact feed's values).
+
 Every feed of a fold scores the same samples, those of the original data (exact bags rebuild them from
-the bag's scenes, re-timed bags carry them in their ground truth); ``samples_fingerprint`` per fold shows
+the bag's scenes, re-timed or noisy bags carry them in their ground truth); ``samples_fingerprint`` per fold shows
 it. Collected per feed: the share of vehicle answers with status OK after each vehicle's 4 s warm-up,
 the samples answered / scored, and macro-F1 per prediction time h (0 ... 3 s) over the fold's scored
 samples, as mean and spread (std) over folds. Output: a JSON (``--json``) and a Markdown table.
@@ -34,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .estimation.error_model import ErrorModel
 from .ros.bag import Feed
 
 REPO = Path(__file__).resolve().parents[1]
@@ -48,38 +60,88 @@ VARIANTS = {
     "drop20": Feed(drop=0.20),
     "odom_desync80": Feed(input_type="odometry", latency_jitter_ms=80.0),
 }
-_KEYS = {"rate": float, "jitter_ms": float, "drop": float, "latency_jitter_ms": float, "input_type": str,
-         "seed": int}
+# measurement errors at the data's own times: a tracker's white position error (with heading error), a
+# GNSS-based V2X unit's drifting one; the covariances report them, except in the *_nocov ones
+NOISE_VARIANTS = {
+    "white0.1": Feed(error=ErrorModel(white_m=0.1, heading_deg=0.5)),
+    "white0.3": Feed(error=ErrorModel(white_m=0.3, heading_deg=1.0)),
+    "white0.5": Feed(error=ErrorModel(white_m=0.5, heading_deg=2.0)),
+    "white1.0": Feed(error=ErrorModel(white_m=1.0, heading_deg=3.0)),
+    "drift0.5": Feed(error=ErrorModel(drift_m=0.5, drift_tau_s=20.0, heading_deg=1.0)),
+    "drift1.0": Feed(error=ErrorModel(drift_m=1.0, drift_tau_s=20.0, heading_deg=2.0)),
+    "drift1.5": Feed(error=ErrorModel(drift_m=1.5, drift_tau_s=20.0, heading_deg=3.0)),
+    "drift1.0_nocov": Feed(error=ErrorModel(drift_m=1.0, drift_tau_s=20.0, heading_deg=2.0, covariance=False)),
+    "white0.3_nocov": Feed(error=ErrorModel(white_m=0.3, heading_deg=1.0, covariance=False)),
+}
+# groups of --feed: timing = all of VARIANTS (the default), noise = exact and all of NOISE_VARIANTS
+GROUPS = {"timing": dict(VARIANTS), "noise": {"exact": VARIANTS["exact"], **NOISE_VARIANTS}}
+
+
+def _bool(v: str) -> bool:
+    t = v.strip().lower()
+    if t in ("true", "1"):
+        return True
+    if t in ("false", "0"):
+        return False
+    raise ValueError(v)
+
+_FEED_KEYS = {"rate": float, "jitter_ms": float, "drop": float, "latency_jitter_ms": float, "input_type": str,
+              "seed": int}
+_ERROR_KEYS = {"white_m": float, "drift_m": float, "drift_tau_s": float, "heading_deg": float, "speed_mps": float,
+               "covariance": _bool}
+_KEYS = {**_FEED_KEYS, **_ERROR_KEYS}
+_KINDS = {float: "a float", int: "an int", str: "a str", _bool: "true, false, 1 or 0"}
 
 
 class FeedsError(ValueError):
     pass
 
 
+def _named(text: str) -> Feed:
+    if text in VARIANTS:
+        return VARIANTS[text]
+    if text in NOISE_VARIANTS:
+        return NOISE_VARIANTS[text]
+    raise FeedsError(f"unknown feed {text!r}; named ones: {', '.join(VARIANTS)}, {', '.join(NOISE_VARIANTS)}; "
+                     f"groups: {', '.join(GROUPS)}; or give name:rate=..,jitter_ms=..,drop=..,latency_jitter_ms=..,"
+                     "input_type=..,white_m=..,drift_m=..,drift_tau_s=..,heading_deg=..,speed_mps=..,covariance=..")
+
+
 def parse_variant(text: str) -> tuple[str, Feed]:
-    """A named variant, or ``name:key=value,...`` with keys rate, jitter_ms, drop, latency_jitter_ms,
-    input_type, seed (unnamed keys keep the exact feed's values)."""
+    """A named variant (of VARIANTS or NOISE_VARIANTS), or ``name:key=value,...`` with keys rate, jitter_ms,
+    drop, latency_jitter_ms, input_type, seed and, for the errors, white_m, drift_m, drift_tau_s,
+    heading_deg, speed_mps, covariance (true / false / 1 / 0); unnamed keys keep the exact feed's values."""
     if ":" not in text:
-        if text not in VARIANTS:
-            raise FeedsError(f"unknown feed {text!r}; named ones: {', '.join(VARIANTS)}; or give "
-                             "name:rate=..,jitter_ms=..,drop=..,latency_jitter_ms=..,input_type=..")
-        return text, VARIANTS[text]
+        return text, _named(text)
     name, _, spec = text.partition(":")
     if not name:
         raise FeedsError(f"feed {text!r}: a custom feed needs a name before ':'")
-    kw = {}
+    kw, err = {}, {}
     for item in filter(None, (x.strip() for x in spec.split(","))):
         k, eq, v = item.partition("=")
         if not eq or k not in _KEYS:
             raise FeedsError(f"feed {text!r}: {item!r} is not one of {', '.join(k + '=..' for k in _KEYS)}")
         try:
-            kw[k] = _KEYS[k](v)
+            (err if k in _ERROR_KEYS else kw)[k] = _KEYS[k](v)
         except ValueError:
-            raise FeedsError(f"feed {text!r}: {k} must be a {_KEYS[k].__name__}, got {v!r}") from None
+            raise FeedsError(f"feed {text!r}: {k} must be {_KINDS[_KEYS[k]]}, got {v!r}") from None
     try:
-        return name, Feed(**kw).validate()
+        return name, Feed(**kw, error=ErrorModel(**err)).validate()
     except ValueError as exc:
         raise FeedsError(f"feed {text!r}: {exc}") from None
+
+
+def parse_feeds(texts: list | None) -> list[tuple[str, Feed]]:
+    """The variants of ``--feed`` (repeatable): names, custom ones and the groups (GROUPS); None = the
+    timing group. A variant named twice is taken once; one name for two different feeds is refused."""
+    out: dict = {}
+    for text in (texts or ["timing"]):
+        items = list(GROUPS[text].items()) if text in GROUPS else [parse_variant(text)]
+        for name, feed in items:
+            if name in out and out[name] != feed:
+                raise FeedsError(f"feed name {name!r} given for two different feeds")
+            out.setdefault(name, feed)
+    return list(out.items())
 
 
 def _digest(obj) -> str:
@@ -265,10 +327,7 @@ def markdown_table(rep: dict) -> str:
 def cmd_feeds(a) -> int:
     from .evaluation import write_json
 
-    feeds = [parse_variant(x) for x in (a.feed or list(VARIANTS))]
-    names = [n for n, _ in feeds]
-    if len(set(names)) != len(names):
-        raise FeedsError(f"feed names repeat: {names}")
+    feeds = parse_feeds(a.feed)
     rep = run_feeds(a.data, feeds, folds=a.folds, out_dir=a.out_dir, config=a.config, domain_id=a.domain_id)
     if a.json:
         write_json(rep, a.json)
@@ -284,8 +343,11 @@ def cmd_feeds(a) -> int:
 def add_arguments(p) -> None:
     p.add_argument("--data", required=True, type=Path, help="dataset folder")
     p.add_argument("--feed", action="append", metavar="NAME",
-                   help=f"feed variant (repeatable; default all: {', '.join(VARIANTS)}; or "
-                        "name:rate=..,jitter_ms=..,drop=..,latency_jitter_ms=..,input_type=..,seed=..)")
+                   help=f"feed variant (repeatable): timing ones {', '.join(VARIANTS)}; noise ones "
+                        f"{', '.join(NOISE_VARIANTS)}; the groups timing (the default: all timing ones) and noise "
+                        "(exact and all noise ones); or name:rate=..,jitter_ms=..,drop=..,latency_jitter_ms=..,"
+                        "input_type=..,seed=..,white_m=..,drift_m=..,drift_tau_s=..,heading_deg=..,speed_mps=..,"
+                        "covariance=true|false")
     p.add_argument("--folds", type=int, default=5)
     p.add_argument("--out-dir", type=Path, default=Path(".cache/feeds"), help="bags and fold models (cache)")
     p.add_argument("--json", type=Path, help="write the results here")

@@ -47,9 +47,10 @@ def _same_decoded(a, b):
         return
     assert (a.sec, a.nanosec, a.frame_id) == (b.sec, b.nanosec, b.frame_id)
     assert a.batch.ids == b.batch.ids
-    for name in ("x", "y", "heading", "speed", "length", "width"):
+    for name in ("x", "y", "heading", "speed", "length", "width", "cov"):
         np.testing.assert_array_equal(getattr(a.batch, name), getattr(b.batch, name))
     assert a.batch.reasons == b.batch.reasons
+    assert a.batch.cov_notes == b.batch.cov_notes
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -83,6 +84,31 @@ def test_answer_writers_agree(monkeypatch, vs, sec, ns, frame, window_end, k, wi
     with np.errstate(over="ignore", invalid="ignore"):
         a, b = _both(monkeypatch, lambda: cdr_answer.encode_answer(ans, sec, ns, frame, "m"))
     assert a == b
+
+
+@settings(max_examples=60, deadline=None)
+@given(vs=st.lists(vehicles(), min_size=1, max_size=6), frame=id_text)
+def test_covariances_zero_is_numpys_any(vs, frame):
+    msg = TrackedVehicleArray(vehicles=vs)
+    msg.header.frame_id = frame
+    raw = serialize_message(msg)
+    o = (8 + 4 + len(frame.encode()) + 1 + 3) & ~3
+    got = wire.vehicle_ids(raw, o + 4, len(vs))
+    assert got is not None
+    every = np.array([list(v.pose.covariance) + list(v.twist.covariance) for v in vs])
+    assert wire.covariances_zero(raw, got[1]) == (not np.any(every))
+
+
+def test_covariances_zero_refuses_offsets_outside_the_buffer():
+    from driving_intention_msgs.msg import TrackedVehicle
+    raw = serialize_message(TrackedVehicleArray(vehicles=[TrackedVehicle(id="a", length=4.0, width=2.0)]))
+    with pytest.raises(ValueError, match="outside"):
+        wire.covariances_zero(raw, np.array([len(raw) - 8], np.int64).tobytes())
+    with pytest.raises(ValueError, match="outside"):
+        wire.covariances_zero(raw, np.array([-8], np.int64).tobytes())
+    with pytest.raises(ValueError, match="int64"):
+        wire.covariances_zero(raw, b"\x00" * 7)
+    assert wire.covariances_zero(raw, b"") is True
 
 
 def _args(n=2):

@@ -10,6 +10,12 @@
  *       None for anything the Python decoder hands to rclpy (an empty string, a string that does not
  *       end at its NUL or runs past the buffer, bytes that are not UTF-8).
  *
+ *   covariances_zero(buf, at) -> bool
+ *       Whether the pose and the twist covariance (36 float64 each) of every vehicle whose pose starts at
+ *       relative offset at[i] (int64 bytes, as vehicle_ids gives them) are all zero (+0.0 or -0.0): the
+ *       usual message, whose covariances ros/cdr.py then need not gather. ValueError for offsets whose
+ *       vehicle does not lie inside the buffer.
+ *
  *   first_ids(ids) -> bytes
  *       The indices (int64) of the ids that get an entry: each non-empty str id's first occurrence.
  *
@@ -90,6 +96,69 @@ fail:
     Py_XDECREF(ids);
     Py_XDECREF(at);
     PyBuffer_Release(&b);
+    return NULL;
+}
+
+#define POSE_COV_AT ((3 + 4) * 8)               /* the covariance after Point and Quaternion */
+#define TWIST_COV_AT ((3 + 3) * 8)              /* after linear and angular */
+
+/* whether the 36 float64 at p are all zero; -0.0 is zero too (as numpy's any sees it) */
+#if defined(__GNUC__)                           /* GCC and Clang: 16-byte vectors, two chains */
+typedef uint64_t u64x2 __attribute__((vector_size(16)));
+
+static int cov_zero(const unsigned char *p) {
+    u64x2 a = {0, 0}, b = {0, 0}, w, x;
+    for (int k = 0; k < 36; k += 4) {
+        memcpy(&w, p + 8 * k, 16);
+        memcpy(&x, p + 8 * k + 16, 16);
+        a |= w;
+        b |= x;
+    }
+    a |= b;
+    return ((a[0] | a[1]) & 0x7fffffffffffffffULL) == 0;
+}
+#else
+static int cov_zero(const unsigned char *p) {
+    uint64_t acc = 0, w;
+    for (int k = 0; k < 36; k++) {
+        memcpy(&w, p + 8 * k, 8);
+        acc |= w;
+    }
+    return (acc & 0x7fffffffffffffffULL) == 0;
+}
+#endif
+
+static PyObject *covariances_zero(PyObject *self, PyObject *args) {
+    Py_buffer b, a;
+    if (!PyArg_ParseTuple(args, "y*y*", &b, &a))
+        return NULL;
+    const unsigned char *buf = (const unsigned char *)b.buf;
+    Py_ssize_t n = a.len / 8;
+    int zero = 1;
+    if (a.len % 8) {
+        PyErr_SetString(PyExc_ValueError, "covariances_zero: the offsets are not int64");
+        goto fail;
+    }
+    for (Py_ssize_t i = 0; i < n && zero; i++) {
+        int64_t o;
+        memcpy(&o, (const unsigned char *)a.buf + 8 * i, 8);
+        if (o < 0 || o > b.len) {
+            PyErr_SetString(PyExc_ValueError, "covariances_zero: a vehicle outside the buffer");
+            goto fail;
+        }
+        Py_ssize_t twist = (((Py_ssize_t)o + POSE_BYTES + 1 + 7) & ~(Py_ssize_t)7);
+        if (BASE + twist + TWIST_BYTES > b.len) {
+            PyErr_SetString(PyExc_ValueError, "covariances_zero: a vehicle outside the buffer");
+            goto fail;
+        }
+        zero = cov_zero(buf + BASE + o + POSE_COV_AT) && cov_zero(buf + BASE + twist + TWIST_COV_AT);
+    }
+    PyBuffer_Release(&b);
+    PyBuffer_Release(&a);
+    return PyBool_FromLong(zero);
+fail:
+    PyBuffer_Release(&b);
+    PyBuffer_Release(&a);
     return NULL;
 }
 
@@ -316,6 +385,7 @@ fail:
 static PyMethodDef methods[] = {
     {"first_ids", first_ids, METH_O, "The indices of each non-empty id's first occurrence."},
     {"vehicle_ids", vehicle_ids, METH_VARARGS, "The ids and pose offsets of a TrackedVehicleArray's vehicles."},
+    {"covariances_zero", covariances_zero, METH_VARARGS, "Whether every vehicle's pose and twist covariance is zero."},
     {"entries", entries, METH_VARARGS, "The VehicleIntention entries of an answer, as bytes."},
     {NULL, NULL, 0, NULL},
 };

@@ -3,6 +3,8 @@
     driving-intention bag --data DIR --out BAG [--storage mcap|sqlite3] [--lane-map FILE] [--topic T]
                           [--rate HZ] [--jitter-ms J] [--drop P] [--latency-jitter-ms L] [--seed S]
                           [--input-type tracked_vehicles|odometry]
+                          [--white-m W] [--drift-m D] [--drift-tau-s TAU] [--heading-deg H] [--speed-mps V]
+                          [--no-covariance]
 
 No rclpy here: conversion works without a ROS runtime. The bag holds
 
@@ -30,8 +32,9 @@ every track is dropped between scenes); the first starts at `BASE_S`, so no stam
 bag stamp = original time + offset, per scene, in the ground truth.
 
 Feeds (`Feed`; without any feed option the bag is byte for byte the exact feed above). Real feeds are
-not the data's exact 10 Hz, so the input messages can be re-timed, all randomness from
-``numpy.random.default_rng(seed)`` (the same seed gives the same bag):
+neither the data's exact 10 Hz nor its exact positions, so the input messages can be re-timed and
+re-observed with errors, all randomness from ``numpy.random.default_rng(seed)`` (the errors' from
+generators of their own, see below; the same seed gives the same bag):
 
 * ``--rate HZ``: samples at ``first stamp of the segment + k / rate`` (arrays) with positions, speed and
   heading (on the circle: interpolated cos / sin) interpolated linearly; a track is sampled only inside
@@ -49,20 +52,37 @@ not the data's exact 10 Hz, so the input messages can be re-timed, all randomnes
   twist.twist.linear.x = speed), the vehicles de-synchronised: each gets its own clock phase uniform in
   [0, 1/rate) (rate default 10 Hz), its samples at t0_vehicle + phase + k / rate.
 
+* errors of the positions, headings and speeds (`Feed.error`, an `estimation.error_model.ErrorModel`), as
+  a tracker (white) or a GNSS-based V2X unit (slowly drifting) measures them:
+  ``--white-m W`` independent Gaussian position error per message and axis, std W m; ``--drift-m D``
+  ``--drift-tau-s TAU`` a first-order Gauss-Markov position error per vehicle and axis, std D m,
+  correlation time TAU s (default 20); ``--heading-deg H`` white heading error, std H degrees;
+  ``--speed-mps V`` white speed error, std V m/s (speeds stay >= 0). The error is applied to each
+  vehicle's sequence of samples AFTER the re-timing, at their nominal times (the data's own times
+  without --rate; for Odometry each vehicle's own de-synchronised times), before any is dropped (the
+  drift goes on between the messages that arrive); stamps keep their jitter as without the error. Its
+  randomness comes from a generator of its own per scene and vehicle,
+  ``default_rng([seed, 7, crc32(scene id), crc32(vehicle id)])``, so the timing draws (jitter, drop,
+  latency, phases) are those of the same feed without the error. The messages report the error in
+  their covariances (PoseWithCovariance.covariance[0] = [7] = position variance white^2 + drift^2,
+  [35] = yaw variance; TwistWithCovariance.covariance[0] = speed variance; all else 0) unless
+  ``--no-covariance`` (all zero, as many trackers and V2X units send them).
+
 A re-timed bag's ground truth adds ``feed`` (the settings) and ``samples``: the EVALUATION.md samples
 of the ORIGINAL scenes (scene, group, vehicle, window end t_end and in bag stamps, label, h, lane,
 has_left / has_right), identical for every feed of the same data, which replay.py scores, and
 ``after_change``: the same for the windows just after a lane change (plus after_k and the change's
 direction; reported apart, EVALUATION.md); its scenes'
 ``observations`` / ``first_ns`` / ``last_ns`` describe what the bag holds (``original_*`` the data).
-Reading such a bag back (datasets/rosbag.py) gives the re-timed tracks.
+Reading such a bag back (datasets/rosbag.py) gives the re-timed (and noisy) tracks.
 """
 from __future__ import annotations
 
 import json
 import math
 import sys
-from dataclasses import dataclass, field
+import zlib
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
 
@@ -71,6 +91,7 @@ import numpy as np
 from ..datasets.rosbag import (GROUND_TRUTH_FORMAT, GROUND_TRUTH_TOPIC, GROUND_TRUTH_VERSION, INPUT_TOPIC,
                                LANE_MAP_TOPIC, NS, ODOMETRY_TOPIC, ODOMETRY_TYPE, STRING_TYPE, TRACKED_TYPE, stamp_ns,
                                time_restore_method)
+from ..estimation.error_model import ErrorModel, ErrorModelError
 from ..lanes import LaneMap
 from ..resample import states_at, track_windows, window_len
 from ..tracks import Scene
@@ -107,11 +128,12 @@ class Feed:
     latency_jitter_ms: float = 0.0     # record (log) time = stamp + U[0, L] ms; messages in record order
     seed: int = 0                      # numpy.random.default_rng(seed): the same seed gives the same bag
     input_type: str = "tracked_vehicles"   # tracked_vehicles (TrackedVehicleArray) | odometry (nav_msgs/Odometry)
+    error: ErrorModel = ErrorModel()   # position / heading / speed errors (and whether the covariances say so)
 
     @property
     def exact(self) -> bool:
         return (self.rate is None and self.jitter_ms == 0 and self.drop == 0 and self.latency_jitter_ms == 0
-                and self.input_type == "tracked_vehicles")
+                and self.input_type == "tracked_vehicles" and self.error.clean)
 
     @property
     def period_s(self) -> float | None:
@@ -135,12 +157,23 @@ class Feed:
             bad(f"--drop must be in [0, 1), got {self.drop}")
         if int(self.seed) != self.seed:
             bad(f"--seed must be an integer, got {self.seed}")
+        if not isinstance(self.error, ErrorModel):
+            bad(f"error must be an ErrorModel, got {type(self.error).__name__}")
+        try:
+            self.error.validate()
+        except ErrorModelError as exc:
+            text = str(exc)
+            for f in fields(ErrorModel):       # its messages name the fields: name the options instead
+                if text.startswith(f.name + " "):
+                    text = ERROR_OPTIONS[f.name] + text[len(f.name):]
+                    break
+            bad(text)
         return self
 
     def to_dict(self) -> dict:
         return {"rate_hz": self.rate, "jitter_ms": self.jitter_ms, "drop": self.drop,
                 "latency_jitter_ms": self.latency_jitter_ms, "seed": int(self.seed), "input_type": self.input_type,
-                "period_s": self.period_s}
+                "period_s": self.period_s, "error": self.error.to_dict()}
 
     def describe(self) -> str:
         if self.exact:
@@ -155,7 +188,14 @@ class Feed:
             parts.append(f"{self.drop:.0%} dropped")
         if self.latency_jitter_ms:
             parts.append(f"latency 0-{self.latency_jitter_ms:g} ms")
+        if not self.error.clean:
+            parts.append(f"errors: {self.error.describe()}")
         return ", ".join(parts) + f", seed {int(self.seed)}"
+
+
+# the ErrorModel fields' options of `driving-intention bag` (--no-covariance sets covariance false)
+ERROR_OPTIONS = {"white_m": "--white-m", "drift_m": "--drift-m", "drift_tau_s": "--drift-tau-s",
+                 "heading_deg": "--heading-deg", "speed_mps": "--speed-mps", "covariance": "covariance"}
 
 
 # ---------------------------------------------------------------------- types and QoS
@@ -267,27 +307,43 @@ class _Encoder:
     def header(self, ns: int, frame_id: str):
         return self.Header(stamp=self.Time(sec=ns // NS, nanosec=ns % NS), frame_id=frame_id)
 
+    def covariances(self, cov) -> tuple:
+        """(pose covariance[36], twist covariance[36]) of a (position variance, yaw variance, speed variance)
+        triple: [0] = [7] = position, [35] = yaw; twist [0] = speed; all else 0 (None: all zero)."""
+        if cov is None or not np.any(cov):
+            return self.zero36, self.zero36
+        pose = np.zeros(36, dtype=np.float64)
+        pose[0] = pose[7] = cov[0]
+        pose[35] = cov[1]
+        twist = np.zeros(36, dtype=np.float64)
+        twist[0] = cov[2]
+        return pose, twist
+
     def array(self, ns: int, frame_id: str, vehicles: list) -> bytes:
-        """vehicles: (id, x, y, heading, speed, length, width) tuples."""
+        """vehicles: (id, x, y, heading, speed, length, width[, cov]) tuples; cov = (position variance, yaw
+        variance, speed variance) for the covariances (`covariances`), absent or None = all zero."""
         out = []
-        for vid, x, y, h, v, length, width in vehicles:
+        for vt in vehicles:
+            vid, x, y, h, v, length, width = vt[:7]
+            pose_cov, twist_cov = self.covariances(vt[7] if len(vt) > 7 else None)
             pose = self.Pose(position=self.Point(x=float(x), y=float(y), z=0.0),
                              orientation=self.Quaternion(x=0.0, y=0.0, z=math.sin(h / 2.0), w=math.cos(h / 2.0)))
             twist = self.Twist(linear=self.Vector3(x=float(v), y=0.0, z=0.0), angular=self.zero3)
-            out.append(self.Vehicle(id=str(vid), pose=self.PoseCov(pose=pose, covariance=self.zero36), has_twist=True,
-                                    twist=self.TwistCov(twist=twist, covariance=self.zero36), length=float(length),
+            out.append(self.Vehicle(id=str(vid), pose=self.PoseCov(pose=pose, covariance=pose_cov), has_twist=True,
+                                    twist=self.TwistCov(twist=twist, covariance=twist_cov), length=float(length),
                                     width=float(width), existence_probability=1.0))
         msg = self.Array(header=self.header(ns, frame_id), vehicles=out)
         return bytes(self.ts.serialize_cdr(msg, TRACKED_TYPE))
 
-    def odometry(self, ns: int, frame_id: str, vid, x, y, h, v) -> bytes:
+    def odometry(self, ns: int, frame_id: str, vid, x, y, h, v, cov=None) -> bytes:
         T = self.ts.types
+        pose_cov, twist_cov = self.covariances(cov)
         pose = self.Pose(position=self.Point(x=float(x), y=float(y), z=0.0),
                          orientation=self.Quaternion(x=0.0, y=0.0, z=math.sin(h / 2.0), w=math.cos(h / 2.0)))
         twist = self.Twist(linear=self.Vector3(x=float(v), y=0.0, z=0.0), angular=self.zero3)
         msg = T[ODOMETRY_TYPE](header=self.header(ns, frame_id), child_frame_id=str(vid),
-                               pose=self.PoseCov(pose=pose, covariance=self.zero36),
-                               twist=self.TwistCov(twist=twist, covariance=self.zero36))
+                               pose=self.PoseCov(pose=pose, covariance=pose_cov),
+                               twist=self.TwistCov(twist=twist, covariance=twist_cov))
         return bytes(self.ts.serialize_cdr(msg, ODOMETRY_TYPE))
 
     def string(self, text: str) -> bytes:
@@ -357,9 +413,10 @@ class _TrackSampler:
     """States of one track at arbitrary bag times: resample.states_at without smoothing (linear in x, y,
     speed; heading on the circle), not across a gap of more than FILL_GAP_S between two observations."""
 
-    def __init__(self, tr, off: int):
+    def __init__(self, tr, off: int, scene_id: str = ""):
         from ..windows import track_values
         self.tr = tr
+        self.scene_id = scene_id
         self.ns = np.array([off + stamp_ns(t) for t in tr.t], dtype=np.int64)
         self.rel = (self.ns - self.ns[0]) / NS          # seconds from the first observation (precision)
         self.vals = track_values(tr)
@@ -392,9 +449,34 @@ def _noise(rng, n: int, feed: Feed):
     return jit, keep, lat
 
 
+def _error_rng(feed: Feed, scene_id: str, vehicle_id) -> np.random.Generator:
+    """The generator of one vehicle's errors: its own, so that the feed's timing draws stay as without them."""
+    return np.random.default_rng([int(feed.seed), 7, zlib.crc32(str(scene_id).encode()),
+                                  zlib.crc32(str(vehicle_id).encode())])
+
+
+def _observed(feed: Feed, scene_id: str, vehicle_id, ns: np.ndarray, x, y, h, v, mask=None):
+    """One vehicle's samples at the nominal bag times ``ns`` (increasing) re-observed with ``feed.error``
+    (only those of ``mask``, the others kept): (x, y, heading, speed, cov) with cov (n, 3) = position, yaw and
+    speed variance per sample, or None when the messages carry no covariance."""
+    x, y, h, v = (np.array(a, dtype=np.float64) for a in (x, y, h, v))
+    q = np.arange(x.size) if mask is None else np.flatnonzero(mask)
+    cov = np.zeros((x.size, 3)) if feed.error.covariance else None
+    if q.size:
+        t = (np.asarray(ns, dtype=np.int64)[q] - int(ns[q[0]])) / NS
+        rng = _error_rng(feed, scene_id, vehicle_id)
+        x[q], y[q], h[q], v[q], c = feed.error.observe(t, x[q], y[q], h[q], v[q], rng)
+        if cov is not None:
+            cov[q] = c
+    return x, y, h, v, cov
+
+
 def _feed_segment(seg: Segment, frames: list, feed: Feed, rng) -> _FeedSegment:
-    """The messages of a segment under ``feed`` (see the module docstring, "Feeds")."""
-    samplers = [(_TrackSampler(tr, off)) for _, sc, off in seg.scenes for tr in sc.tracks if len(tr)]
+    """The messages of a segment under ``feed`` (see the module docstring, "Feeds"). Vehicle tuples are
+    (id, x, y, heading, speed, length, width, cov) with cov the (position, yaw, speed) variances of the
+    message's covariances, or None (all zero)."""
+    samplers = [_TrackSampler(tr, off, sc.scene_id) for _, sc, off in seg.scenes for tr in sc.tracks if len(tr)]
+    noisy = not feed.error.clean
     per: dict = {}
 
     def note(vid, ns):
@@ -411,8 +493,20 @@ def _feed_segment(seg: Segment, frames: list, feed: Feed, rng) -> _FeedSegment:
     if feed.input_type == "tracked_vehicles":
         if feed.rate is None:             # the data's own frames (fillers included), states as observed
             nominal = np.array([ns for ns, _ in frames], dtype=np.int64)
-            content = [[(tr.vehicle_id, tr.x[i], tr.y[i], tr.heading[i], tr.speed[i], tr.length, tr.width)
+            content = [[(tr.vehicle_id, tr.x[i], tr.y[i], tr.heading[i], tr.speed[i], tr.length, tr.width, None)
                         for _, tr, i in refs] for _, refs in frames]
+            if noisy:                     # each track's sequence of frames re-observed at its frames' times
+                where: dict = {}
+                for q, (_, refs) in enumerate(frames):
+                    for j, (k, tr, i) in enumerate(refs):
+                        where.setdefault(id(tr), (k, tr, []))[2].append((q, j, i))
+                for k, tr, at in where.values():
+                    qs, js, iz = (np.array(c, dtype=np.int64) for c in zip(*at))
+                    x, y, h, v, cov = _observed(feed, seg.scenes[k][1].scene_id, tr.vehicle_id, nominal[qs],
+                                                tr.x[iz], tr.y[iz], tr.heading[iz], tr.speed[iz])
+                    for r, (q, j) in enumerate(zip(qs.tolist(), js.tolist())):
+                        content[q][j] = (tr.vehicle_id, x[r], y[r], h[r], v[r], tr.length, tr.width,
+                                         None if cov is None else cov[r])
         else:
             period = stamp_ns(1.0 / feed.rate)
             lo = min(int(sp.ns[0]) for sp in samplers)
@@ -427,8 +521,12 @@ def _feed_segment(seg: Segment, frames: list, feed: Feed, rng) -> _FeedSegment:
                 ks = np.arange(k0, k1 + 1)
                 m, x, y, h, v = sp.at(nominal[ks])
                 tr = sp.tr
+                cov = None
+                if noisy:
+                    x, y, h, v, cov = _observed(feed, sp.scene_id, tr.vehicle_id, nominal[ks], x, y, h, v, m)
                 for q in np.flatnonzero(m):
-                    content[ks[q]].append((tr.vehicle_id, x[q], y[q], h[q], v[q], tr.length, tr.width))
+                    content[ks[q]].append((tr.vehicle_id, x[q], y[q], h[q], v[q], tr.length, tr.width,
+                                           None if cov is None else cov[q]))
         jit, keep, lat = _noise(rng, nominal.size, feed)
         stamps = _increasing(nominal + jit)
         for q in np.flatnonzero(keep):
@@ -449,9 +547,13 @@ def _feed_segment(seg: Segment, frames: list, feed: Feed, rng) -> _FeedSegment:
             jit, keep, lat = _noise(rng, n, feed)
             stamps = _increasing(nominal + jit)
             tr = sp.tr
+            cov = None
+            if noisy:                      # at the vehicle's own times, dropped messages included
+                x, y, h, v, cov = _observed(feed, sp.scene_id, tr.vehicle_id, nominal, x, y, h, v, m)
             for q in np.flatnonzero(m & keep):
                 st = int(stamps[q])
-                records.append((st + int(lat[q]), st, [(tr.vehicle_id, x[q], y[q], h[q], v[q], tr.length, tr.width)]))
+                records.append((st + int(lat[q]), st, [(tr.vehicle_id, x[q], y[q], h[q], v[q], tr.length, tr.width,
+                                                        None if cov is None else cov[q])]))
                 note(tr.vehicle_id, st)
     records.sort(key=lambda r: (r[0], r[1]))
     return _FeedSegment(records, fillers, per)
@@ -654,8 +756,8 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
                 counts["lane_maps"] += 1
                 for rec, ns, vs in fs.records:
                     if odometry:
-                        vid, x, y, h, v, _, _ = vs[0]
-                        writer.write(c_in, rec, enc.odometry(ns, frame_id, vid, x, y, h, v))
+                        vid, x, y, h, v, _, _, cov = vs[0]
+                        writer.write(c_in, rec, enc.odometry(ns, frame_id, vid, x, y, h, v, cov))
                     else:
                         writer.write(c_in, rec, enc.array(ns, frame_id, vs))
                     counts["frames"] += 1
@@ -724,7 +826,7 @@ def _readme(summary: dict, gt: dict) -> str:
     return text + f"""
 ## Feed
 
-This bag is NOT the data's exact timing: {feed['description']}.
+This bag is NOT the data's exact feed: {feed['description']}.
 
 | setting | value |
 |---|---|
@@ -734,12 +836,29 @@ This bag is NOT the data's exact timing: {feed['description']}.
 | stamp jitter | uniform in [-{feed['jitter_ms']:g}, +{feed['jitter_ms']:g}] ms {per}, stamps kept strictly increasing per vehicle |
 | drop | each message with probability {feed['drop']:g} ({per}) |
 | latency jitter | record (log) time = stamp + uniform [0, {feed['latency_jitter_ms']:g}] ms; messages in record-time order |
+{_readme_error_rows(feed.get('error') or ErrorModel().to_dict())}
 | seed | {feed['seed']} (numpy.random.default_rng; the same seed gives the same bag) |
 
 The scored samples are those of the ORIGINAL data: `samples` in `{GROUND_TRUTH_FILE}` ({len(gt['samples']['rows'])}
 windows; scene, vehicle, window end in bag stamps, label, h), identical for every feed of the same data.
-`driving-intention replay` scores them; `evaluate --data THIS_BAG` would score the re-timed tracks instead.
+`driving-intention replay` scores them; `evaluate --data THIS_BAG` would score the re-timed (noisy) tracks instead.
 """
+
+
+def _readme_error_rows(e: dict) -> str:
+    """The Feed table's rows of the position / heading / speed errors (ErrorModel.to_dict())."""
+    m = ErrorModel(**e)
+    if m.clean:
+        return "| measurement errors | none: the data's positions, headings and speeds (covariances all zero) |"
+    cov = (f"reported: pose covariance[0] = [7] = {m.white_m ** 2 + m.drift_m ** 2:g} m^2, [35] = "
+           f"{math.radians(m.heading_deg) ** 2:.3g} rad^2; twist covariance[0] = {m.speed_mps ** 2:g} (m/s)^2; "
+           "all else 0" if m.covariance else "all zero")
+    return f"""| position error, white | Gaussian per message and axis, std {m.white_m:g} m |
+| position error, drift | first-order Gauss-Markov per vehicle and axis, std {m.drift_m:g} m, correlation time {m.drift_tau_s:g} s |
+| heading error | white Gaussian, std {m.heading_deg:g} degrees |
+| speed error | white Gaussian, std {m.speed_mps:g} m/s (speeds stay >= 0) |
+| covariances | {cov} |
+| error draws | applied after the re-timing at each vehicle's nominal sample times; a generator per scene and vehicle (default_rng([seed, 7, crc32(scene id), crc32(vehicle id)])), so the timing is that of the same feed without errors |"""
 
 
 def _readme_exact(summary: dict, gt: dict, rows: str, more: str, src: dict) -> str:
@@ -796,12 +915,27 @@ def add_feed_arguments(p) -> None:
     g.add_argument("--seed", type=int, default=0, help="random seed of the feed (same seed, same bag)")
     g.add_argument("--input-type", choices=list(INPUT_TYPES), default="tracked_vehicles",
                    help="TrackedVehicleArray per time step, or nav_msgs/Odometry per vehicle (de-synchronised)")
+    e = p.add_argument_group("measurement errors (default: none; applied after the re-timing)")
+    e.add_argument("--white-m", type=float, default=0.0, metavar="W",
+                   help="white Gaussian position error per message and axis, std W m (a tracker: 0.1-0.5)")
+    e.add_argument("--drift-m", type=float, default=0.0, metavar="D",
+                   help="slowly drifting (Gauss-Markov) position error per vehicle and axis, std D m (GNSS V2X: 1-2)")
+    e.add_argument("--drift-tau-s", type=float, default=20.0, metavar="TAU",
+                   help="correlation time of the drift [s] (default 20)")
+    e.add_argument("--heading-deg", type=float, default=0.0, metavar="H", help="white heading error, std H degrees")
+    e.add_argument("--speed-mps", type=float, default=0.0, metavar="V", help="white speed error, std V m/s")
+    e.add_argument("--no-covariance", action="store_true",
+                   help="leave the messages' covariances zero (default: they report the error's variances)")
 
 
 def feed_of_args(args) -> Feed:
+    error = ErrorModel(white_m=getattr(args, "white_m", 0.0), drift_m=getattr(args, "drift_m", 0.0),
+                       drift_tau_s=getattr(args, "drift_tau_s", 20.0), heading_deg=getattr(args, "heading_deg", 0.0),
+                       speed_mps=getattr(args, "speed_mps", 0.0), covariance=not getattr(args, "no_covariance", False))
     return Feed(rate=getattr(args, "rate", None), jitter_ms=getattr(args, "jitter_ms", 0.0),
                 drop=getattr(args, "drop", 0.0), latency_jitter_ms=getattr(args, "latency_jitter_ms", 0.0),
-                seed=getattr(args, "seed", 0), input_type=getattr(args, "input_type", "tracked_vehicles")).validate()
+                seed=getattr(args, "seed", 0), input_type=getattr(args, "input_type", "tracked_vehicles"),
+                error=error).validate()
 
 
 def cmd_bag(args) -> int:

@@ -19,6 +19,12 @@ reads the message or raises, so a malformed message is refused exactly as before
 refused here directly (`MalformedMessage`): a vehicle count that the bytes cannot hold. A test
 checks that both paths give the same result on arbitrary messages.
 
+The covariances (36 float64 after each pose's quaternion, 36 after each twist's linear and angular)
+are read into ``Batch.cov`` / ``Batch.cov_notes`` by `online.validation.covariance_of`, as the rclpy path
+does. Most feeds send them all zero; the compiled ``covariances_zero`` sees that in one pass over the
+bytes, so such a message costs no gather at all (without the extension: one gather of both matrices of
+every vehicle, then covariance_of's own zero test).
+
 The loop over the vehicles runs compiled when the optional extension ros/_wire.c was built (setup.py),
 in Python otherwise; the two give the same result (test/test_wire.py).
 """
@@ -30,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..online import Batch
+from ..online.validation import covariance_of, no_covariance
 from .convert import (QUAT_NORM2_MAX, QUAT_NORM2_MIN, REASON_QUATERNION, REASON_QUATERNION_NONFINITE,
                       REASON_TWIST)
 
@@ -42,6 +49,11 @@ _TAIL_BYTES = 3 * 4                        # float32 length, width, existence_pr
 _MIN_VEHICLE_BYTES = 4 + 1 + _POSE_BYTES + 1 + _TWIST_BYTES + _TAIL_BYTES
 # from a vehicle's (8-aligned) pose to its end: pose, has_twist, padding to 8, twist, tail
 _VEHICLE_REST = ((((_POSE_BYTES + 1 + 7) & ~7) + _TWIST_BYTES + 3) & ~3) + _TAIL_BYTES
+# the float64 words from a vehicle's pose covariance to the end of its twist covariance: the pose
+# covariance, the has_twist byte's word, the twist's linear and angular, the twist covariance
+_COV_FIRST = 3 + 4                         # the pose covariance, in words after the (8-aligned) pose
+_TWIST_COV = (((_POSE_BYTES + 1 + 7) & ~7) // 8 + 3 + 3) - _COV_FIRST   # the twist covariance in the block
+_COV_WORDS = _TWIST_COV + 36
 
 
 try:
@@ -168,6 +180,14 @@ def decode_tracked_array(buf) -> Decoded | None:
     t = tail_at // 4
     length = f4[t].astype(np.float64)
     width = f4[t + 1].astype(np.float64)
+    if n and (_wire is None or not _wire.covariances_zero(buf, at)):
+        # each vehicle's block of words from its pose covariance to the end of its twist covariance
+        words = np.ndarray((f8.size - _COV_WORDS + 1, _COV_WORDS), dtype="<f8", buffer=buf, offset=_BASE,
+                           strides=(8, 8))
+        block = words[p + _COV_FIRST]
+        cov, cov_notes = covariance_of(block[:, :36], block[:, _TWIST_COV:], has_twist)
+    else:
+        cov, cov_notes = no_covariance(n), None
     reasons = None
     bad_q = ~np.isfinite(norm2)
     odd_q = ~bad_q & ~((norm2 >= QUAT_NORM2_MIN) & (norm2 <= QUAT_NORM2_MAX))
@@ -180,4 +200,4 @@ def decode_tracked_array(buf) -> Decoded | None:
             reasons[i] = REASON_QUATERNION
         for i in np.flatnonzero(bad_t):
             reasons[i] = REASON_TWIST
-    return Decoded(sec, nanosec, frame_id, Batch(ids, x, y, heading, speed, length, width, reasons))
+    return Decoded(sec, nanosec, frame_id, Batch(ids, x, y, heading, speed, length, width, reasons, cov, cov_notes))

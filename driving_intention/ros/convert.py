@@ -14,6 +14,7 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..online import Answer, Batch, STATUS_OK
+from ..online.validation import covariance_of, no_covariance
 
 NAN = float("nan")
 
@@ -58,12 +59,18 @@ def tracked_array_to_batch(msg: TrackedVehicleArray) -> tuple[float, str, Batch]
     n = len(vs)
     ids = [None] * n
     a = np.empty((n, 6))
+    pose_cov = np.empty((n, 36))
+    twist_cov = np.empty((n, 36))
+    has_twist = np.empty(n, dtype=bool)
     reasons = None
     isfinite = math.isfinite
     for i, v in enumerate(vs):
         p = v.pose.pose
         q = p.orientation
         ids[i] = v.id
+        pose_cov[i] = v.pose.covariance
+        twist_cov[i] = v.twist.covariance
+        has_twist[i] = v.has_twist
         a[i, 0] = p.position.x
         a[i, 1] = p.position.y
         a[i, 2] = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
@@ -82,17 +89,31 @@ def tracked_array_to_batch(msg: TrackedVehicleArray) -> tuple[float, str, Batch]
             if reasons is None:
                 reasons = [""] * n
             reasons[i] = problem
+    cov, cov_notes = covariance_of(pose_cov, twist_cov, has_twist)
     return stamp_to_sec(msg.header.stamp), msg.header.frame_id, Batch(ids, a[:, 0], a[:, 1], a[:, 2], a[:, 3],
-                                                                      a[:, 4], a[:, 5], reasons)
+                                                                      a[:, 4], a[:, 5], reasons, cov, cov_notes)
 
 
 def odometry_to_obs(msg, default_length: float, default_width: float):
-    """(stamp, frame_id, vehicle id, x, y, yaw, speed, length, width) of a nav_msgs/Odometry."""
+    """(stamp, frame_id, vehicle id, x, y, yaw, speed, length, width, cov, cov_note) of a nav_msgs/Odometry:
+    cov the (5,) row of Batch.cov (online.validation.covariance_of; an Odometry always has its twist),
+    cov_note "" or why the covariance was ignored."""
     p = msg.pose.pose
     tw = msg.twist.twist.linear
     speed = math.hypot(tw.x, tw.y) * (1.0 if tw.x >= 0 else -1.0)
+    pc, tc = msg.pose.covariance, msg.twist.covariance
+    if not (np.count_nonzero(pc) or np.count_nonzero(tc)):     # the usual message: both all zero
+        cov, note = _NO_COVARIANCE, ""
+    else:
+        c, notes = covariance_of(np.asarray(pc, dtype=np.float64).reshape(1, 36),
+                                 np.asarray(tc, dtype=np.float64).reshape(1, 36), _HAS_TWIST)
+        cov, note = c[0], (notes[0] if notes else "")
     return (stamp_to_sec(msg.header.stamp), msg.header.frame_id, msg.child_frame_id, p.position.x, p.position.y,
-            yaw_of(p.orientation), speed, default_length, default_width)
+            yaw_of(p.orientation), speed, default_length, default_width, cov, note)
+
+
+_NO_COVARIANCE = no_covariance(1)[0]        # read-only
+_HAS_TWIST = np.ones(1, dtype=bool)
 
 
 def make_tracked_array(stamp: float, frame_id: str, ids, x, y, heading, speed, length, width) -> TrackedVehicleArray:

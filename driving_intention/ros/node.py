@@ -346,7 +346,8 @@ class PredictorShell:
         stamp, frame, vid = ob[0], ob[1], ob[2]
         a = np.array(ob[3:9], dtype=np.float64).reshape(1, 6)
         reasons = [convert.REASON_TWIST] if not np.isfinite(a[0, 3]) else None  # Odometry always has a twist
-        batch = Batch([vid], a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], reasons)
+        batch = Batch([vid], a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], reasons, ob[9].reshape(1, 5),
+                      [ob[10]] if ob[10] else None)
         try:
             if self._refused(stamp, frame, batch, convert.stamp_problem(msg.header.stamp)) is not None:
                 return
