@@ -40,63 +40,69 @@ class CliError(Exception):
 
 # ---------------------------------------------------------------------- shared helpers
 SIMULATED_KINDS = ("sumo", "sumo_corpus")       # dataset kinds --max-windows thins (real data never is)
+OBSERVE_SEED = 7000        # the seed of the windows evaluated with --noise (training copies: noise_seed + i)
 
 
 def load_samples(data_dirs, feature_set: str, region=None, smooth_s: float = 0.5, strict: bool = False,
-                 progress: bool = True, after_change: bool = False, max_windows: int | None = None):
+                 progress: bool = True, after_change: bool = False, max_windows: int | None = None,
+                 observe=None, observe_seed: int = OBSERVE_SEED, noise_levels=(), noise_seed: int = 1000):
     """(samples, desc) of dataset folders; with ``after_change`` (samples, desc, after-change windows),
     the latter a separate samples.AfterChangeSet that is never part of ``samples``. ``max_windows``:
     at most that many windows per folder (a uniform random subset, seeded by the folder's name; the
-    after-change windows thinned by the same fraction) -- for large simulated corpora."""
+    after-change windows thinned by the same fraction) -- for large simulated corpora.
+
+    ``observe`` (an estimation.ErrorModel): the windows as observed through that error (seed ``observe_seed``),
+    labelled by the clean data (evaluate / cv ``--noise``). ``noise_levels`` (ErrorModels; the training setting):
+    every folder's windows once more per level, re-observed with seed noise_seed + i, marked ``level`` = i (the
+    windows as loaded: -1); their windows with a step off the map (the error carried it beyond every lane) are
+    left out and counted."""
     import numpy as np
 
     from .datasets import load_folder
     from .features import RegionParams
-    from .samples import AfterChangeSet, SampleSet, build_samples, build_samples_and_after_change
+    from .samples import AfterChangeSet, SampleSet, scene_windows
 
     sets, desc, acs = [], [], []
+    region = region or RegionParams()
     for d in data_dirs:
         res = load_folder(d, strict=strict, progress=progress)
-        if after_change:
-            s, ac = build_samples_and_after_change(res.scenes, feature_set, region or RegionParams(), smooth_s,
-                                                   progress=progress)
-            acs.append(ac)
-        else:
-            s = build_samples(res.scenes, feature_set, region or RegionParams(), smooth_s, progress=progress)
         simulated = res.kind in SIMULATED_KINDS
-        s.simulated = np.full(len(s), simulated)          # the windows' source (training: sim_weight, sim_hmm_share)
-        if after_change:
-            acs[-1].simulated = np.full(len(acs[-1]), simulated)
-        n_all = len(s)
-        if max_windows is not None and n_all > max_windows and simulated:
-            import zlib
-            rng = np.random.default_rng(zlib.crc32(Path(d).name.encode()))
-            s = s.subset(np.sort(rng.choice(n_all, max_windows, replace=False)))
-            if after_change:
-                m = int(round(len(acs[-1]) * max_windows / n_all))
-                acs[-1] = acs[-1].subset(np.sort(rng.choice(len(acs[-1]), m, replace=False)))
+        s, ac, d_desc = scene_windows(res.scenes, feature_set, region, smooth_s, progress, observe, observe_seed,
+                                      noise_levels, noise_seed, simulated=simulated,
+                                      max_windows=max_windows if simulated else None, thin_seed=Path(d).name)
         sets.append(s)
-        desc.append({"path": str(d), "kind": res.kind, "scenes": len(res.scenes), "skipped": len(res.errors),
-                     "samples": len(s), **({"samples_before_max_windows": n_all} if len(s) < n_all else {})})
+        acs.append(ac)
+        desc.append({"path": str(d), "kind": res.kind, "scenes": len(res.scenes), "skipped": len(res.errors), **d_desc})
         if res.kind == "ngsim_csv" and not feature_set.startswith("target."):
             print(f"note: {d} holds one vehicle per scene; its surrounding features are all empty regions",
                   file=sys.stderr)
+    samples = SampleSet.concat(sets)
+    if noise_levels:
+        n_copy = int((~samples.evaluated).sum())
+        print(f"noise training copies: {n_copy} windows re-observed at {len(noise_levels)} error level(s) "
+              f"({', '.join(m.describe() for m in noise_levels)}); trained on, never tested")
     if after_change:
         ac = AfterChangeSet.concat(acs)
-        print(f"after-change windows: {len(ac)} (k = 1..4: "
-              + "/".join(str(int((ac.after_k == k).sum())) for k in (1, 2, 3, 4)) + "; never trained on or scored "
-              "in the headline metrics)")
-        return SampleSet.concat(sets), desc, ac
-    return SampleSet.concat(sets), desc
+        base = ac.evaluated
+        print(f"after-change windows: {int(base.sum())} (k = 1..4: "
+              + "/".join(str(int((base & (ac.after_k == k)).sum())) for k in (1, 2, 3, 4)) + "; never trained on or "
+              "scored in the headline metrics)")
+        return samples, desc, ac
+    return samples, desc
 
 
 def training_set(tr, settings, after_change=None, extra=None):
     """The windows a model of ``settings`` trains on: ``tr``, plus the after-change windows of its groups
-    as keep when ``settings.after_change_keep`` says so, plus training-only ``extra`` windows."""
+    as keep when ``settings.after_change_keep`` says so, plus training-only ``extra`` windows; without their
+    clean windows (the data as loaded, ``level`` -1) when ``settings.clean_windows`` is false."""
     from .samples import SampleSet, with_after_change_keep
     if settings.after_change_keep:
         tr = with_after_change_keep(tr, after_change)
-    return tr if extra is None else SampleSet.concat([tr, extra])
+    if extra is not None:
+        tr = SampleSet.concat([tr, extra])
+    if not settings.clean_windows:
+        tr = tr.subset(~tr.evaluated)
+    return tr
 
 
 def _settings(path, overrides):
@@ -129,7 +135,8 @@ def cmd_train(a) -> int:
     s = _settings(a.config, a.set)
     t0 = time.time()
     samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True,
-                                     max_windows=getattr(a, "max_windows", None))
+                                     max_windows=getattr(a, "max_windows", None), noise_levels=s.error_models(),
+                                     noise_seed=s.noise_seed)
     samples = training_set(samples, s, ac)
     _print_counts(samples)
     model = train(samples, s, progress=True, data_desc=desc)
@@ -149,7 +156,8 @@ def cmd_evaluate(a) -> int:
     model = load_model(a.model)
     region = _region_of(model)
     samples, desc, ac = load_samples(a.data, model.feature_set, region,
-                                     model.meta.get("settings", {}).get("smooth_s", 0.5), after_change=True)
+                                     model.meta.get("settings", {}).get("smooth_s", 0.5), after_change=True,
+                                     observe=_noise_arg(a))
     _print_counts(samples)
     probs = {}
     rep = evaluate_model(model, samples, desc, after_change=ac, prob_out=probs)
@@ -165,24 +173,41 @@ def cmd_evaluate(a) -> int:
     return 0
 
 
+def _noise_arg(a):
+    """The --noise error level of evaluate / cv (an estimation.ErrorModel) or None."""
+    if not getattr(a, "noise", None):
+        return None
+    from .estimation.error_model import level
+    return level(a.noise)
+
+
 def _region_of(model):
     from .features import RegionParams
     return RegionParams(**(model.meta.get("settings", {}).get("region") or {}))
 
 
 def cmd_cv(a) -> int:
+    from .estimation.error_model import level
     from .evaluation import cross_validate, format_beside, format_table, plot_after_change, plot_report, write_json
     from .models.train import train
 
     s = _settings(a.config, a.set)
-    samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True)
-    _print_counts(samples)
+    samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True,
+                                     noise_levels=s.error_models(), noise_seed=s.noise_seed)
+    _print_counts(samples.subset(samples.evaluated))
+    tests = {}
+    for name in (a.noise or []):        # the same windows observed through an error: scored by the same fold models
+        model = level(name)
+        t_smp, _, t_ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True,
+                                      observe=model, progress=False)
+        tests[name] = (t_smp, t_ac)
     oof = {}
     extra = None
     if getattr(a, "train_extra", None):           # training-only data: in every fold's training, never tested
         import numpy as np
         ex, ex_desc, ex_ac = load_samples(a.train_extra, s.feature_set, s.region_params(), s.smooth_s,
-                                          after_change=True, max_windows=getattr(a, "max_windows", None))
+                                          after_change=True, max_windows=getattr(a, "max_windows", None),
+                                          noise_levels=s.error_models(), noise_seed=s.noise_seed)
         ex.group = np.array([f"extra:{g}" for g in ex.group], dtype=object)
         ex_ac.group = np.array([f"extra:{g}" for g in ex_ac.group], dtype=object)
         extra = training_set(ex, s, ex_ac)
@@ -190,11 +215,17 @@ def cmd_cv(a) -> int:
         print(f"training-only data: {len(extra)} windows added to every training fold")
     fit = lambda tr: train(training_set(tr, s, ac, extra), s)       # noqa: E731 (a fold's own after-change windows)
     rep = cross_validate(samples, fit, folds=a.folds, progress=True, label=s.label(),
-                         after_change=ac, oof_out=oof)
+                         after_change=ac, oof_out=oof, tests=tests)
     rep.update({"settings": s.to_dict(), "data": desc, "label": s.label()})
+    for name in tests:
+        rep["tests"][name]["noise"] = {"level": name, **level(name).to_dict(), "seed": OBSERVE_SEED}
     write_json(rep, a.json)
     print(format_table(rep))
     print(format_beside(rep))
+    for name, r in rep.get("tests", {}).items():
+        print(f"\nthe same windows observed through {name} ({level(name).describe()}; "
+              f"{r['n_unanswered']} without an answer: off the map at their last step)")
+        print(format_table(r))
     print(f"wrote {a.json}  ({rep['seconds']} s)")
     if a.plots:
         title = f"{s.label()}, {a.folds}-fold CV"
@@ -256,6 +287,10 @@ def _delegate(module: str, func: str):
     return run
 
 
+NOISE_HELP = ("evaluate the windows as observed through this position error (labels from the clean data): a level "
+              "of estimation.error_model.LEVELS, e.g. white0.3 or drift1.0")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="driving-intention", description=__doc__.split("\n\n")[0])
     p.add_argument("-v", "--verbose", action="store_true")
@@ -289,6 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--data", action="append", required=True, type=Path)
     e.add_argument("--json", required=True, type=Path)
     e.add_argument("--plots", type=Path)
+    e.add_argument("--noise", metavar="LEVEL", help=NOISE_HELP)
     e.set_defaults(func=cmd_evaluate)
 
     c = sub.add_parser("cv", help="k-fold cross-validation split by scene / vehicle")
@@ -302,6 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="data added to every training fold and never tested (e.g. a simulated corpus)")
     c.add_argument("--max-windows", type=int, default=None, metavar="N",
                    help="at most N windows per simulated --train-extra folder (a uniform random subset)")
+    c.add_argument("--noise", metavar="LEVEL", action="append",
+                   help=NOISE_HELP + " (repeatable: each level scored by the same fold models, beside the clean data)")
     c.set_defaults(func=cmd_cv)
 
     i = sub.add_parser("inspect", help="print a model file's header and settings")
@@ -324,6 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--json", type=Path, default=None)
     pe.add_argument("--oof", type=Path, default=None, metavar="FILE.npz",
                     help="keep the out-of-fold probabilities here and reuse them when the CV is the same")
+    pe.add_argument("--noise", metavar="LEVEL", help=NOISE_HELP)
     pe.add_argument("--path-set", action="append", metavar="KEY=VALUE",
                     help="a predicted_paths.PathSettings value (lc_half_s, keep_settle_s, default_ttlc_s)")
     pe.set_defaults(func=_delegate("driving_intention.path_eval", "cmd_paths"))

@@ -37,7 +37,8 @@ def train_default(data_root: Path, extra: list[Path] | None = None, corpus_dir: 
     t1 = time.time()
     s = _settings(config_file(CONFIG), list(settings_overrides or []) + [f"n_jobs={int(jobs)}"])
     samples, desc, ac = load_samples(real + [Path(corpus_dir)], s.feature_set, s.region_params(), s.smooth_s,
-                                     after_change=True, max_windows=MAX_SIM_WINDOWS, progress=progress)
+                                     after_change=True, max_windows=MAX_SIM_WINDOWS, progress=progress,
+                                     noise_levels=s.error_models(), noise_seed=s.noise_seed)
     samples = training_set(samples, s, ac)
     t2 = time.time()
     model = train(samples, s, progress=progress, data_desc=desc)

@@ -101,14 +101,25 @@ def metrics(y: np.ndarray, prob: np.ndarray) -> dict:
     }
 
 
-def report(samples: SampleSet, prob: np.ndarray, horizons=HORIZONS_S, extra: dict | None = None) -> dict:
-    """Per-horizon metrics of predictions for a sample set (keep samples count at every horizon)."""
+def report(samples: SampleSet, prob: np.ndarray, horizons=HORIZONS_S, extra: dict | None = None,
+           unanswered: bool = False) -> dict:
+    """Per-horizon metrics of predictions for a sample set (keep samples count at every horizon).
+
+    A sample without finite probabilities raises, unless ``unanswered``: then it is left out of the metrics and
+    counted (``n_unanswered``, per class and horizon ``n_unanswered_by``) -- a window observed through an error
+    whose newest step lies off the map, which the node answers STATUS_OFF_MAP."""
     prob = np.asarray(prob, dtype=np.float64)
     if prob.shape != (len(samples), 3):
         raise ValueError(f"prob has shape {prob.shape}, expected ({len(samples)}, 3)")
     bad = ~np.all(np.isfinite(prob), axis=1)
+    missing = None
     if bad.any():
-        raise ValueError(f"{int(bad.sum())} samples have no finite probabilities")
+        if not unanswered:
+            raise ValueError(f"{int(bad.sum())} samples have no finite probabilities")
+        missing = {"n_unanswered": int(bad.sum()),
+                   "n_unanswered_by": {lab: [int(np.sum(bad & (samples.y == c) & ((samples.y == KEEP) | np.isclose(samples.h, h))))
+                                             for h in horizons] for c, lab in enumerate(LABELS)}}
+        samples, prob = samples.subset(~bad), prob[~bad]
     out = {"horizons_s": list(horizons)}
     per = []
     for h in horizons:
@@ -120,6 +131,9 @@ def report(samples: SampleSet, prob: np.ndarray, horizons=HORIZONS_S, extra: dic
     out["n"] = {lab: [p["n"][lab] for p in per] for lab in LABELS}
     out["confusion"] = [p["confusion"] for p in per]
     out["reliability"] = reliability(samples.y, prob)
+    out["n_unanswered"] = 0
+    if missing:
+        out.update(missing)
     if extra:
         out.update(extra)
     return out
@@ -139,7 +153,7 @@ def evaluate_model(model, samples: SampleSet, data_desc=None, after_change=None,
     seconds = time.time() - t0
     rep = report(samples, prob, extra={
         "model": model.model_id(), "feature_set": model.feature_set, "data": data_desc or [],
-        "n_samples": len(samples), "scoring_seconds": round(seconds, 3)})
+        "n_samples": len(samples), "scoring_seconds": round(seconds, 3)}, unanswered=True)
     if prob_out is not None:
         prob_out["prob"] = prob
     if after_change is not None:
@@ -258,68 +272,102 @@ def _fold_stats(reps: list[dict]) -> dict:
 
 
 def cross_validate(samples: SampleSet, fit, folds: int = 5, progress: bool = False, label: str = "",
-                   predict_fn=None, after_change=None, oof_out: dict | None = None) -> dict:
+                   predict_fn=None, after_change=None, oof_out: dict | None = None, tests: dict | None = None) -> dict:
     """k-fold CV split by group (md5 of the group id mod k); ``fit(train_samples) -> model``.
 
     ``predict_fn(model, samples) -> prob`` defaults to the HMM scorer (so baselines can share this).
     ``after_change`` (an AfterChangeSet): each fold's model also scores the after-change windows of
     its held-out groups (never trained on, never in the headline metrics) -> key ``after_change``.
     ``oof_out`` (a dict) receives the out-of-fold probabilities: "prob" and "after_change_prob".
+    Training copies (``samples.level`` >= 0: re-observed with a training error level) are trained on, never tested.
+    ``tests`` ({name: (samples, after-change windows or None)}): other versions of the same windows (the data
+    observed through an error, evaluate / cv ``--noise``) that each fold's model scores too -> key
+    ``tests``, each entry a report of this one's form.
     """
     predict_fn = predict_fn or predict
+    sets = {"": (samples, after_change)}
+    sets.update(tests or {})
+    acc = {name: _Folds(smp, ac, folds) for name, (smp, ac) in sets.items()}
     fold = np.array([fold_of(g, folds) for g in samples.group])
-    oof = np.full((len(samples), 3), np.nan)
-    if after_change is not None:
-        ac_fold = np.array([fold_of(g, folds) for g in after_change.group], dtype=np.int64)
-        oof_ac = np.full((len(after_change), 3), np.nan)
-        ac_reps = []
-    fold_reports = []
     it = range(folds)
     if progress:
         from .progress import bar as tqdm
         it = tqdm(it, desc=f"cv {label}".strip(), unit="fold", leave=False)
     t0 = time.time()
     for k in it:
-        test = fold == k
-        if not test.any():
+        if not any(f.has(k) for f in acc.values()):
             continue
-        model = fit(samples.subset(~test))
-        p = predict_fn(model, samples.subset(test))
-        oof[test] = p
-        fold_reports.append(report(samples.subset(test), p))
-        if after_change is not None:
-            ac_test = ac_fold == k
-            pa = predict_fn(model, after_change.subset(ac_test)) if ac_test.any() else np.zeros((0, 3))
-            oof_ac[ac_test] = pa
-            ac_reps.append(after_change_report(after_change.subset(ac_test), pa,
-                                               samples.y[test], p))
-    out = {"horizons_s": list(HORIZONS_S), "folds_k": folds, "split": "md5(group) mod k"}
-    for key in METRIC_KEYS:
-        vals = np.array([[np.nan if v is None else v for v in r[key]] for r in fold_reports], dtype=float)
-        out[key] = {"mean": _nanlist(np.nanmean(vals, axis=0)), "std": _nanlist(np.nanstd(vals, axis=0))}
-    out["recall"] = {}
-    for lab in LABELS:
-        vals = np.array([[np.nan if v is None else v for v in r["recall"][lab]] for r in fold_reports], dtype=float)
-        out["recall"][lab] = {"mean": _nanlist(np.nanmean(vals, axis=0)), "std": _nanlist(np.nanstd(vals, axis=0))}
-    out["n"] = {lab: [int(sum(r["n"][lab][i] for r in fold_reports)) for i in range(len(HORIZONS_S))]
-                for lab in LABELS}
-    out["confusion"] = [np.sum([r["confusion"][i] for r in fold_reports], axis=0).tolist()
-                        for i in range(len(HORIZONS_S))]
-    out["pooled"] = report(samples, oof)
-    out["folds"] = fold_reports
-    if samples.since_change_s is not None:
-        out["second_change"] = second_change_report(samples, oof)
-    if after_change is not None:
-        ac_out = _fold_stats(ac_reps)
-        ac_out["pooled"] = after_change_report(after_change, oof_ac, samples.y, oof)
-        ac_out["folds"] = ac_reps
-        out["after_change"] = ac_out
+        model = fit(samples.subset(fold != k))
+        for f in acc.values():
+            f.score(k, model, predict_fn)
+    out = acc[""].report(folds)
+    if tests:
+        out["tests"] = {name: acc[name].report(folds) for name in tests}
     if oof_out is not None:
-        oof_out["prob"] = oof
+        oof_out["prob"] = acc[""].oof
         if after_change is not None:
-            oof_out["after_change_prob"] = oof_ac
+            oof_out["after_change_prob"] = acc[""].oof_ac
     out["seconds"] = round(time.time() - t0, 1)
     return out
+
+
+class _Folds:
+    """One sample set's out-of-fold scores and per-fold reports (cross_validate)."""
+
+    def __init__(self, samples: SampleSet, after_change, folds: int):
+        self.samples, self.ac = samples, after_change
+        self.fold = np.array([fold_of(g, folds) for g in samples.group])
+        self.evaluated = samples.evaluated
+        self.oof = np.full((len(samples), 3), np.nan)
+        self.reports, self.ac_reps = [], []
+        if after_change is not None:
+            self.ac_fold = np.array([fold_of(g, folds) for g in after_change.group], dtype=np.int64)
+            self.ac_fold[~after_change.evaluated] = -1
+            self.oof_ac = np.full((len(after_change), 3), np.nan)
+
+    def has(self, k: int) -> bool:
+        return bool(((self.fold == k) & self.evaluated).any())
+
+    def score(self, k: int, model, predict_fn) -> None:
+        smp = self.samples
+        test = (self.fold == k) & self.evaluated
+        if not test.any():
+            return
+        p = predict_fn(model, smp.subset(test))
+        self.oof[test] = p
+        self.reports.append(report(smp.subset(test), p, unanswered=True))
+        if self.ac is not None:
+            ac_test = self.ac_fold == k
+            pa = predict_fn(model, self.ac.subset(ac_test)) if ac_test.any() else np.zeros((0, 3))
+            self.oof_ac[ac_test] = pa
+            self.ac_reps.append(after_change_report(self.ac.subset(ac_test), pa, smp.y[test], p))
+
+    def report(self, folds: int) -> dict:
+        smp, ev, oof, fold_reports = self.samples, self.evaluated, self.oof, self.reports
+        out = {"horizons_s": list(HORIZONS_S), "folds_k": folds, "split": "md5(group) mod k"}
+        for key in METRIC_KEYS:
+            vals = np.array([[np.nan if v is None else v for v in r[key]] for r in fold_reports], dtype=float)
+            out[key] = {"mean": _nanlist(np.nanmean(vals, axis=0)), "std": _nanlist(np.nanstd(vals, axis=0))}
+        out["recall"] = {}
+        for lab in LABELS:
+            vals = np.array([[np.nan if v is None else v for v in r["recall"][lab]] for r in fold_reports], dtype=float)
+            out["recall"][lab] = {"mean": _nanlist(np.nanmean(vals, axis=0)), "std": _nanlist(np.nanstd(vals, axis=0))}
+        out["n"] = {lab: [int(sum(r["n"][lab][i] for r in fold_reports)) for i in range(len(HORIZONS_S))]
+                    for lab in LABELS}
+        out["confusion"] = [np.sum([r["confusion"][i] for r in fold_reports], axis=0).tolist()
+                            for i in range(len(HORIZONS_S))]
+        out["pooled"] = report(smp.subset(ev), oof[ev], unanswered=True)
+        out["n_unanswered"] = out["pooled"]["n_unanswered"]
+        out["folds"] = fold_reports
+        if smp.since_change_s is not None:
+            out["second_change"] = second_change_report(smp.subset(ev), oof[ev])
+        if self.ac is not None:
+            ac_out = _fold_stats(self.ac_reps)
+            ev_ac = self.ac.evaluated
+            ac_out["pooled"] = after_change_report(self.ac.subset(ev_ac), self.oof_ac[ev_ac], smp.y[ev], oof[ev])
+            ac_out["folds"] = self.ac_reps
+            out["after_change"] = ac_out
+        return out
 
 
 def _nanlist(a) -> list:

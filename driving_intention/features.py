@@ -125,6 +125,9 @@ class Snapshot:
     speed: np.ndarray
     length: np.ndarray
     width: np.ndarray
+    # (N,) the lane assignment's margin of each vehicle [m] (estimation/map_matching.py: a vehicle off every
+    # lane by less than it is put on the nearest); None = the plain point query
+    margin: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(np.asarray(self.x).size)
@@ -135,8 +138,9 @@ class Rows:
     """Feature rows of a snapshot and where each vehicle is on the map."""
 
     values: np.ndarray      # (N, F)
-    lane: np.ndarray        # (N,) lane index, -1 off the map
+    lane: np.ndarray        # (N,) lane index, -1 off the map (within a vehicle's margin of a lane: that lane)
     direction: np.ndarray   # (N,) lane direction [rad] (heading where off the map)
+    point_lane: np.ndarray | None = None   # (N,) the lane holding the point itself (-1: none), EVALUATION.md's
 
 
 def compute_rows(lane_map: LaneMap, snap: Snapshot, feature_set: str,
@@ -147,14 +151,19 @@ def compute_rows(lane_map: LaneMap, snap: Snapshot, feature_set: str,
     heading = np.asarray(snap.heading, float); v = np.asarray(snap.speed, float)
     length = np.asarray(snap.length, float)
     n = x.size
-    loc = lane_map.locate(x, y)
+    if snap.margin is None:
+        loc = lane_map.locate(x, y)
+        point_lane = loc.lane
+    else:
+        from .estimation.map_matching import locate
+        loc, point_lane = locate(lane_map, x, y, np.asarray(snap.margin, float))
     direction = np.where(loc.lane >= 0, loc.direction, heading)
     theta = wrap_angle(heading - loc.direction)            # NaN off the map
     out = [v, theta, loc.d1, loc.d2]
     if fs.endswith(".v2"):
         out.append(v * np.sin(theta))
     if fs in ("target.v1", "target.v2"):
-        return Rows(np.stack(out, axis=1) if n else np.zeros((0, len(out))), loc.lane, direction)
+        return Rows(np.stack(out, axis=1) if n else np.zeros((0, len(out))), loc.lane, direction, point_lane)
 
     width_lane = np.where(np.isfinite(loc.d1 + loc.d2), loc.d1 + loc.d2, params.lane_width_default)
     offset_c = np.where(np.isfinite(loc.d1 + loc.d2), 0.5 * (loc.d2 - loc.d1), 0.0)  # + = left of centre
@@ -172,7 +181,7 @@ def compute_rows(lane_map: LaneMap, snap: Snapshot, feature_set: str,
     cols = [np.stack(out, axis=1), surround]
     if want_speed:
         cols.append(speed_cols)
-    return Rows(np.concatenate(cols, axis=1), loc.lane, direction)
+    return Rows(np.concatenate(cols, axis=1), loc.lane, direction, point_lane)
 
 
 def _neighbours(lane_map, x, y, v, length, lane, direction, theta, width_lane, offset_c, p: RegionParams,

@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .estimation.error_model import ErrorModel
+from .estimation.error_model import LEVELS, ErrorModel
 from .ros.bag import Feed
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,17 +62,7 @@ VARIANTS = {
 }
 # measurement errors at the data's own times: a tracker's white position error (with heading error), a
 # GNSS-based V2X unit's drifting one; the covariances report them, except in the *_nocov ones
-NOISE_VARIANTS = {
-    "white0.1": Feed(error=ErrorModel(white_m=0.1, heading_deg=0.5)),
-    "white0.3": Feed(error=ErrorModel(white_m=0.3, heading_deg=1.0)),
-    "white0.5": Feed(error=ErrorModel(white_m=0.5, heading_deg=2.0)),
-    "white1.0": Feed(error=ErrorModel(white_m=1.0, heading_deg=3.0)),
-    "drift0.5": Feed(error=ErrorModel(drift_m=0.5, drift_tau_s=20.0, heading_deg=1.0)),
-    "drift1.0": Feed(error=ErrorModel(drift_m=1.0, drift_tau_s=20.0, heading_deg=2.0)),
-    "drift1.5": Feed(error=ErrorModel(drift_m=1.5, drift_tau_s=20.0, heading_deg=3.0)),
-    "drift1.0_nocov": Feed(error=ErrorModel(drift_m=1.0, drift_tau_s=20.0, heading_deg=2.0, covariance=False)),
-    "white0.3_nocov": Feed(error=ErrorModel(white_m=0.3, heading_deg=1.0, covariance=False)),
-}
+NOISE_VARIANTS = {name: Feed(error=model) for name, model in LEVELS.items()}
 # groups of --feed: timing = all of VARIANTS (the default), noise = exact and all of NOISE_VARIANTS
 GROUPS = {"timing": dict(VARIANTS), "noise": {"exact": VARIANTS["exact"], **NOISE_VARIANTS}}
 
@@ -168,13 +158,16 @@ def fold_model(k: int, folds: int, settings, samples_fn, out_dir: Path, dkey: st
     from .models.train import train
     from .samples import fold_of
 
-    key = _digest({"data": dkey, "settings": settings.to_dict(), "folds": folds, "fold": k})
+    key = _digest({"data": dkey, "settings": settings.to_dict(), "folds": folds, "fold": k,
+                   "windows": "scene_windows + training_set (noise copies, after_change_keep)"})
     path = out_dir / "models" / f"fold{k}of{folds}-{key}.npz"
     if path.is_file():
         return path, True
-    samples = samples_fn()
+    from .cli import training_set
+
+    samples, ac = samples_fn()
     test = np.array([fold_of(g, folds) == k for g in samples.group])
-    model = train(samples.subset(~test), settings, progress=progress)
+    model = train(training_set(samples.subset(~test), settings, ac), settings, progress=progress)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".partial.npz")
     save_model(model, tmp)
@@ -220,7 +213,7 @@ def run_feeds(data: Path, feeds: list[tuple[str, Feed]], folds: int = 5, out_dir
     from .datasets import load_folder
     from .models.train import TrainSettings
     from .ros.replay import replay_bag
-    from .samples import HORIZONS_S, build_samples, fold_of
+    from .samples import HORIZONS_S, fold_of, scene_windows
 
     if folds < 2:
         raise FeedsError(f"--folds must be at least 2, got {folds}")
@@ -236,10 +229,11 @@ def run_feeds(data: Path, feeds: list[tuple[str, Feed]], folds: int = 5, out_dir
     domain = domain_id if domain_id is not None else ros_env.pick_domain_id()
     cache: dict = {}
 
-    def samples_fn():
+    def samples_fn():          # the fold models' training windows (with the settings' noise copies and after_change_keep)
         if "s" not in cache:
-            cache["s"] = build_samples(scenes, settings.feature_set, settings.region_params(), settings.smooth_s,
-                                       progress=progress)
+            smp, ac, _ = scene_windows(scenes, settings.feature_set, settings.region_params(), settings.smooth_s,
+                                       progress, noise_levels=settings.error_models(), noise_seed=settings.noise_seed)
+            cache["s"] = (smp, ac)
         return cache["s"]
 
     fold_of_scene = [fold_of(sc.group, folds) for sc in scenes]

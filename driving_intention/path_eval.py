@@ -28,11 +28,12 @@ from __future__ import annotations
 import numpy as np
 
 from .baselines import heuristic_predict
+from .estimation.state import ahead
 from .evaluation import HORIZONS_S
 from .features import columns
 from .predicted_paths import KEEP, PathPredictor, PathSettings
 from .samples import STEP_S, SampleSet
-from .windows import grid_states
+from .windows import SMOOTH_S, grid_states
 
 FDE_AT_S = (1.0, 2.0, 3.0)
 METHODS = ("most_probable", "weighted", "best_of_paths", "constant_velocity", "lane_following", "autoware_heuristic")
@@ -40,10 +41,14 @@ TTLC_CAP_S = 5.0
 
 
 def evaluate(scenes, samples: SampleSet, prob: np.ndarray, ttlc: np.ndarray,
-             settings: PathSettings | None = None) -> dict:
+             settings: PathSettings | None = None, observed=None) -> dict:
+    """Path errors of the samples' predicted paths against the tracks; ``observed`` (the scenes re-observed with
+    an error, as the samples were): the paths start from the observed tracks' estimate, the truth is the clean
+    tracks'."""
     settings = settings or PathSettings(horizon_s=max(FDE_AT_S), step_s=0.5)
     steps = [int(round(h / settings.step_s)) - 1 for h in FDE_AT_S]
     by_scene = {sc.scene_id: sc for sc in scenes}
+    by_observed = {sc.scene_id: sc for sc in (observed or scenes)}
     heur = heuristic_predict(samples)
     heur_cls = np.where(np.all(np.isfinite(heur), axis=1), np.argmax(np.nan_to_num(heur, nan=-1), axis=1), KEEP)
     err = {m: np.full((len(samples), len(FDE_AT_S)), np.nan) for m in METHODS}
@@ -53,6 +58,7 @@ def evaluate(scenes, samples: SampleSet, prob: np.ndarray, ttlc: np.ndarray,
             continue
         pp = PathPredictor(sc.lane_map, settings)
         tracks = {tr.vehicle_id: tr for tr in sc.tracks}
+        seen = {tr.vehicle_id: tr for tr in by_observed.get(sid, sc).tracks}
         rows = np.flatnonzero(samples.scene == sid)
         for vid in np.unique(samples.vehicle[rows]):
             tr = tracks.get(vid)
@@ -60,11 +66,13 @@ def evaluate(scenes, samples: SampleSet, prob: np.ndarray, ttlc: np.ndarray,
                 continue
             r = rows[samples.vehicle[rows] == vid]
             t0 = samples.t_end[r].astype(float)
-            st = grid_states(tr, t0)               # heading and speed smoothed as the features are
-            st.x, st.y = np.interp(t0, tr.t, tr.x), np.interp(t0, tr.t, tr.y)   # the position itself not
+            ob = seen[vid]                         # the track as the node sees it (clean, or through the error)
+            st = grid_states(ob, t0)               # the node's start: the smoothed state moved on by its lag
+            st.x, st.y = ahead(st, SMOOTH_S)
             lane = sc.lane_map.locate(st.x, st.y).lane
             t_first = t0 - (samples.X.shape[1] - 1) * STEP_S
-            first = sc.lane_map.locate(np.interp(t_first, tr.t, tr.x), np.interp(t_first, tr.t, tr.y)).lane
+            st0 = grid_states(ob, t_first)
+            first = sc.lane_map.locate(st0.x, st0.y).lane
             ok = st.covered & (lane >= 0) & np.all(np.isfinite(prob[r]), axis=1)
             paths = pp.predict(lane, st.x, st.y, st.heading, st.speed, prob[r], ttlc[r], ok=ok, origin=first)
             has = paths.mask()
@@ -174,7 +182,7 @@ def cmd_paths(a) -> int:
     import json
     import time
 
-    from .cli import _settings, load_samples, training_set
+    from .cli import OBSERVE_SEED, _noise_arg, _settings, load_samples, training_set
     from .datasets import load_folder
     from .models.scorer import Scorer
     from .models.train import train
@@ -183,9 +191,16 @@ def cmd_paths(a) -> int:
 
     s = _settings(a.config, a.set)
     t0 = time.time()
-    samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True)
+    noise = _noise_arg(a)
+    samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True,
+                                     observe=noise, noise_levels=s.error_models(), noise_seed=s.noise_seed)
     scenes = [sc for d in a.data for sc in load_folder(d, progress=False).scenes]
-    key = f"{s.label()}|{len(samples)}|{a.folds}|{np.round(samples.t_end.astype(float), 3).sum():.3f}"
+    observed = None
+    if noise is not None and not noise.clean:
+        from .estimation.error_model import reobserve
+        observed = [reobserve(sc, noise, OBSERVE_SEED) for sc in scenes]
+    key = (f"{s.label()}|{len(samples)}|{a.folds}|{np.round(samples.t_end.astype(float), 3).sum():.3f}|"
+           f"{json.dumps(s.to_dict(), sort_keys=True)}|{noise.to_dict() if noise else None}")
     if a.oof and a.oof.exists() and str(np.load(a.oof)["key"]) == key:
         z = np.load(a.oof)                    # the out-of-fold answers of an earlier run of the same CV
         prob, ttlc = z["prob"], z["ttlc"]
@@ -195,10 +210,10 @@ def cmd_paths(a) -> int:
         prob = np.full((len(samples), 3), np.nan)
         ttlc = np.full(len(samples), np.nan)
         for k in bar(range(a.folds), desc="paths cv", unit="fold", leave=False):
-            test = fold == k
+            test = (fold == k) & samples.evaluated
             if not test.any():
                 continue
-            model = train(training_set(samples.subset(~test), s, ac), s)
+            model = train(training_set(samples.subset(fold != k), s, ac), s)
             held = samples.subset(test)
             res = Scorer(model).score(held.X, has_left=held.has_left, has_right=held.has_right)
             prob[test], ttlc[test] = res.prob, res.ttlc
@@ -208,9 +223,11 @@ def cmd_paths(a) -> int:
     ps = PathSettings(horizon_s=max(FDE_AT_S), step_s=0.5,
                       **{k: (v == "true" if v in ("true", "false") else float(v))
                          for k, v in (x.split("=", 1) for x in (a.path_set or []))})
-    rep = {"data": desc, "settings": s.to_dict(), "folds": a.folds,
-           "paths": evaluate(scenes, samples, prob, ttlc, ps), "time_to_lane_change": ttlc_report(samples, prob, ttlc),
-           "seconds": round(time.time() - t0, 1)}
+    ev = samples.evaluated
+    held = samples.subset(ev)
+    rep = {"data": desc, "settings": s.to_dict(), "folds": a.folds, "noise": noise.to_dict() if noise else None,
+           "paths": evaluate(scenes, held, prob[ev], ttlc[ev], ps, observed),
+           "time_to_lane_change": ttlc_report(held, prob[ev], ttlc[ev]), "seconds": round(time.time() - t0, 1)}
     print(format_paths(rep["paths"]))
     print(format_ttlc(rep["time_to_lane_change"]))
     if a.json:

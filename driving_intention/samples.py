@@ -67,6 +67,12 @@ class SampleSet:
     # per window: True when it comes from a simulated data folder (cli.load_samples marks every window by
     # its folder's kind; training setting sim_weight / sim_hmm_share). None: not known, all count as real
     simulated: np.ndarray | None = None
+    # (n, 2) per window the estimated white and drifting position error at its last step [m]
+    # (estimation/noise.py); None where not known (ground-truth lists)
+    noise: np.ndarray | None = None
+    # per window: -1 for the windows of the data as loaded (clean, or observed with the evaluation's error),
+    # i >= 0 for its training copy re-observed with the training setting noise_levels[i] (never tested); None: -1
+    level: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.y.size)
@@ -77,7 +83,14 @@ class SampleSet:
                          self.t_end[m], self.lane_id[m], self.has_left[m], self.has_right[m],
                          self.feature_set, self.columns, dict(self.meta),
                          None if self.since_change_s is None else self.since_change_s[m],
-                         None if self.simulated is None else self.simulated[m])
+                         None if self.simulated is None else self.simulated[m],
+                         None if self.noise is None else self.noise[m],
+                         None if self.level is None else self.level[m])
+
+    @property
+    def evaluated(self) -> np.ndarray:
+        """(n,) bool: the windows of the data as loaded, not a training copy (`level` -1)."""
+        return np.ones(len(self), dtype=bool) if self.level is None else np.asarray(self.level) < 0
 
     def at_horizon(self, h: float) -> "SampleSet":
         """Lane-change samples of prediction time h plus all keep samples."""
@@ -102,9 +115,14 @@ class SampleSet:
         # the source is kept when any part knows it (a part that does not counts as real)
         sim = None if all(s.simulated is None for s in sets) else np.concatenate(
             [np.zeros(len(s), dtype=bool) if s.simulated is None else np.asarray(s.simulated, dtype=bool) for s in sets])
+        noise = None if not all(s.noise is not None for s in sets) else np.concatenate(
+            [np.asarray(s.noise, dtype=np.float64).reshape(len(s), 2) for s in sets])
+        level = None if all(s.level is None for s in sets) else np.concatenate(
+            [np.full(len(s), -1, dtype=np.int64) if s.level is None else np.asarray(s.level, dtype=np.int64) for s in sets])
         return SampleSet(cat("X"), cat("y"), cat("h"), cat("group"), cat("scene"), cat("vehicle"),
                          cat("t_end"), cat("lane_id"), cat("has_left"), cat("has_right"),
-                         f.feature_set, f.columns, dict(f.meta), cat("since_change_s") if known else None, sim)
+                         f.feature_set, f.columns, dict(f.meta), cat("since_change_s") if known else None, sim, noise,
+                         level)
 
 
 def fold_of(group: str, k: int) -> int:
@@ -155,7 +173,7 @@ def label_series(series: VehicleSeries, rel: np.ndarray, step_s: float = STEP_S,
     breaks = np.flatnonzero(np.diff(k) != 1) + 1
     bounds = np.r_[0, breaks, k.size]
     for a, b in zip(bounds[:-1], bounds[1:]):
-        lanes = series.lane[a:b]
+        lanes = series.label_lane[a:b]
         rs = runs(lanes, rel)
         for r, (s0, s1, ln) in enumerate(rs):
             # lane change into run r from run r - 1
@@ -189,30 +207,52 @@ def label_series(series: VehicleSeries, rel: np.ndarray, step_s: float = STEP_S,
 
 class _Windows:
     """The windows of one scene being collected (scene_samples, scene_after_change): per window its rows,
-    end time, lane id, sides and vehicle; ``fields(y, h)`` gives SampleSet's positional fields."""
+    end time, lane id, sides, vehicle and its position error's estimates; ``fields(y, h)`` gives SampleSet's
+    positional fields.
+
+    ``observed`` (a Scene: the same tracks re-observed with an error, estimation.error_model.reobserve): the
+    labels come from ``scene`` (its series), the rows, lanes and noise estimates from the observed scene's
+    series at the same grid steps -- the windows a live node would see of the same motion through that error."""
 
     def __init__(self, scene: Scene, feature_set: str, params: RegionParams, smooth_s: float,
-                 series: list[VehicleSeries] | None):
+                 series: list[VehicleSeries] | None, observed: Scene | None = None):
         self.scene = scene
         self.fs = resolve_feature_set(feature_set)
         self.cols = columns(self.fs)
         self.series = series if series is not None else scene_series(scene, self.fs, params, smooth_s=smooth_s)
+        self.observed = None if observed is None else \
+            {o.vehicle_id: o for o in scene_series(observed, self.fs, params, smooth_s=smooth_s)}
         self.rel = scene.lane_map.relation_matrix
-        self.X, self.t_end, self.lane_id, self.hl, self.hr, self.veh = [], [], [], [], [], []
+        self.X, self.t_end, self.lane_id, self.hl, self.hr, self.veh, self.noise = [], [], [], [], [], [], []
 
-    def add(self, s: VehicleSeries, e: int, T: int = WINDOW_STEPS) -> None:
-        """The window of series ``s`` ending at index ``e``."""
+    def add(self, s: VehicleSeries, e: int, T: int = WINDOW_STEPS) -> bool:
+        """The window of series ``s`` ending at index ``e``; False when the observed scene has no such window."""
         lm = self.scene.lane_map
-        self.X.append(s.rows[e - T + 1:e + 1])
+        o, j = s, e
+        if self.observed is not None:
+            o = self.observed.get(s.vehicle_id)
+            if o is None:
+                return False
+            if o.k.size == s.k.size and np.array_equal(o.k, s.k):
+                j = e
+            else:
+                j = int(np.searchsorted(o.k, s.k[e]))
+                if j >= o.k.size or o.k[j] != s.k[e]:
+                    return False
+            if j - T + 1 < 0 or o.k[j] - o.k[j - T + 1] != T - 1:
+                return False
+        self.X.append(o.rows[j - T + 1:j + 1])
         self.t_end.append(float(s.k[e] * s.step_s))
-        li = int(s.lane[e])
-        lf = int(s.lane[e - T + 1])
+        li = int(o.lane[j])
+        lf = int(o.lane[j - T + 1])
         self.lane_id.append(lm.lanes[li].lane_id if li >= 0 else "")
         # a change to a side is possible when the lane at the start or at the end of the window has a
         # neighbour there (at h = 0 the window ends in the new lane)
         self.hl.append(bool(any(lm.has_left[i] for i in (li, lf) if i >= 0)))
         self.hr.append(bool(any(lm.has_right[i] for i in (li, lf) if i >= 0)))
         self.veh.append(s.vehicle_id)
+        self.noise.append((np.nan, np.nan) if o.white is None else (float(o.white[j]), float(o.drift[j])))
+        return True
 
     def fields(self, y, h) -> tuple:
         n = len(self.t_end)
@@ -224,6 +264,10 @@ class _Windows:
                 np.array(self.lane_id, dtype=object), np.array(self.hl, dtype=bool), np.array(self.hr, dtype=bool),
                 self.fs, self.cols)
 
+    @property
+    def noise_array(self) -> np.ndarray:
+        return np.array(self.noise, dtype=np.float64).reshape(len(self.noise), 2)
+
 
 def since_change(t_c: np.ndarray, t_end: float, h: float) -> float:
     """Time from the latest lane change before a sample to its window end (``t_c`` the vehicle's
@@ -234,31 +278,29 @@ def since_change(t_c: np.ndarray, t_end: float, h: float) -> float:
 
 
 def scene_samples(scene: Scene, feature_set: str, params: RegionParams = RegionParams(),
-                  smooth_s: float = SMOOTH_S, series: list[VehicleSeries] | None = None) -> SampleSet:
-    w = _Windows(scene, feature_set, params, smooth_s, series)
+                  smooth_s: float = SMOOTH_S, series: list[VehicleSeries] | None = None,
+                  observed: Scene | None = None) -> SampleSet:
+    """The scene's samples; with ``observed`` (the scene re-observed with an error) their windows as observed
+    (labels from ``scene``; _Windows)."""
+    w = _Windows(scene, feature_set, params, smooth_s, series, observed)
     y, h, since = [], [], []
     for s in w.series:
         events, lc, keep = label_series(s, w.rel)
         t_c = np.array(sorted(ev.t_c for ev in events), dtype=np.float64)
         items = [(e, lab, hh) for e, lab, hh in lc] + [(e, KEEP, np.nan) for e in keep]
         for e, lab, hh in items:
-            w.add(s, e)
-            y.append(lab); h.append(hh)
-            since.append(since_change(t_c, w.t_end[-1], hh))
-    return SampleSet(*w.fields(y, h), since_change_s=np.array(since, dtype=np.float64))
+            if w.add(s, e):
+                y.append(lab); h.append(hh)
+                since.append(since_change(t_c, w.t_end[-1], hh))
+    return SampleSet(*w.fields(y, h), since_change_s=np.array(since, dtype=np.float64), noise=w.noise_array)
 
 
 def build_samples(scenes: list[Scene], feature_set: str, params: RegionParams = RegionParams(),
-                  smooth_s: float = SMOOTH_S, progress: bool = False) -> SampleSet:
-    it = scenes
-    if progress:
-        from .progress import bar as tqdm
-        it = tqdm(scenes, desc=f"windows ({resolve_feature_set(feature_set)})", unit="scene", leave=False)
-    sets = [scene_samples(sc, feature_set, params, smooth_s) for sc in it]
-    out = SampleSet.concat(sets)
-    out.meta = {"feature_set": resolve_feature_set(feature_set), "smooth_s": smooth_s,
-                "region_params": params.to_dict(), "n_scenes": len(scenes)}
-    return out
+                  smooth_s: float = SMOOTH_S, progress: bool = False, observe=None, seed: int = 0) -> SampleSet:
+    """The samples of ``scenes``; with ``observe`` (an estimation.ErrorModel) their windows re-observed with
+    that error (seed ``seed``), the labels from the clean scenes."""
+    return build_samples_and_after_change(scenes, feature_set, params, smooth_s, progress, observe, seed,
+                                          after_change=False)
 
 
 # ---------------------------------------------------------------------- after-change windows
@@ -314,7 +356,7 @@ def after_change_series(series: VehicleSeries, rel: np.ndarray, step_s: float = 
         c = ev.index
         seg = int(np.searchsorted(bounds, c, side="right")) - 1
         a, b = int(bounds[seg]), int(bounds[seg + 1])
-        run_end = next(a + s1 for s0, s1, _ in runs(series.lane[a:b], rel) if a + s0 == c)   # exclusive
+        run_end = next(a + s1 for s0, s1, _ in runs(series.label_lane[a:b], rel) if a + s0 == c)   # exclusive
         for kk in ks:
             e = c + kk
             if e - (T - 1) >= a and e + stay <= run_end - 1:
@@ -323,46 +365,66 @@ def after_change_series(series: VehicleSeries, rel: np.ndarray, step_s: float = 
 
 
 def scene_after_change(scene: Scene, feature_set: str, params: RegionParams = RegionParams(),
-                       smooth_s: float = SMOOTH_S, series: list[VehicleSeries] | None = None) -> AfterChangeSet:
-    w = _Windows(scene, feature_set, params, smooth_s, series)
+                       smooth_s: float = SMOOTH_S, series: list[VehicleSeries] | None = None,
+                       observed: Scene | None = None) -> AfterChangeSet:
+    w = _Windows(scene, feature_set, params, smooth_s, series, observed)
     ak, ch = [], []
     for s in w.series:
         for e, lab, kk in after_change_series(s, w.rel):
-            w.add(s, e)
-            ak.append(kk)
-            ch.append(lab)
+            if w.add(s, e):
+                ak.append(kk)
+                ch.append(lab)
     n = len(ak)
     return AfterChangeSet(*w.fields(np.full(n, KEEP), np.full(n, np.nan)), {"after_change": True},
-                          since_change_s=np.array(ak, dtype=np.float64) * STEP_S,
+                          since_change_s=np.array(ak, dtype=np.float64) * STEP_S, noise=w.noise_array,
                           after_k=np.array(ak, dtype=np.int64), change=np.array(ch, dtype=np.int64))
 
 
 def build_after_change(scenes: list[Scene], feature_set: str, params: RegionParams = RegionParams(),
-                       smooth_s: float = SMOOTH_S) -> AfterChangeSet:
+                       smooth_s: float = SMOOTH_S, observe=None, seed: int = 0) -> AfterChangeSet:
     """The after-change windows of all scenes (never part of build_samples' output)."""
-    out = AfterChangeSet.concat([scene_after_change(sc, feature_set, params, smooth_s) for sc in scenes])
-    out.meta = {"after_change": True, "feature_set": resolve_feature_set(feature_set), "smooth_s": smooth_s,
-                "region_params": params.to_dict(), "n_scenes": len(scenes)}
-    return out
+    return build_samples_and_after_change(scenes, feature_set, params, smooth_s, False, observe, seed,
+                                          samples=False)
 
 
 def build_samples_and_after_change(scenes: list[Scene], feature_set: str, params: RegionParams = RegionParams(),
-                                   smooth_s: float = SMOOTH_S, progress: bool = False):
-    """(build_samples(...), build_after_change(...)) from one pass of scene_series per scene."""
+                                   smooth_s: float = SMOOTH_S, progress: bool = False, observe=None, seed: int = 0,
+                                   samples: bool = True, after_change: bool = True):
+    """(build_samples(...), build_after_change(...)) from one pass of scene_series per scene (one of them when
+    ``samples`` / ``after_change`` says so); with ``observe`` (an estimation.ErrorModel) the windows of every
+    scene re-observed with that error (estimation.error_model.reobserve, seed ``seed``), labelled by the clean
+    scenes."""
+    from .estimation.error_model import reobserve
+
     fs = resolve_feature_set(feature_set)
+    noisy = observe is not None and not observe.clean
     it = scenes
     if progress:
         from .progress import bar as tqdm
-        it = tqdm(scenes, desc=f"windows ({fs})", unit="scene", leave=False)
+        desc = f"windows ({fs}{', ' + observe.describe() if noisy else ''})"
+        it = tqdm(scenes, desc=desc, unit="scene", leave=False)
     sets, acs = [], []
     for sc in it:
         ser = scene_series(sc, fs, params, smooth_s=smooth_s)
-        sets.append(scene_samples(sc, feature_set, params, smooth_s, series=ser))
-        acs.append(scene_after_change(sc, feature_set, params, smooth_s, series=ser))
-    out = SampleSet.concat(sets)
-    out.meta = {"feature_set": fs, "smooth_s": smooth_s, "region_params": params.to_dict(), "n_scenes": len(scenes)}
-    ac = AfterChangeSet.concat(acs)
-    ac.meta = dict(out.meta, after_change=True)
+        obs = reobserve(sc, observe, seed) if noisy else None
+        if samples:
+            sets.append(scene_samples(sc, feature_set, params, smooth_s, series=ser, observed=obs))
+        if after_change:
+            acs.append(scene_after_change(sc, feature_set, params, smooth_s, series=ser, observed=obs))
+    meta = {"feature_set": fs, "smooth_s": smooth_s, "region_params": params.to_dict(), "n_scenes": len(scenes)}
+    if noisy:
+        meta["observed_with"] = {**observe.to_dict(), "seed": int(seed)}
+    out = ac = None
+    if samples:
+        out = SampleSet.concat(sets)
+        out.meta = dict(meta)
+    if after_change:
+        ac = AfterChangeSet.concat(acs)
+        ac.meta = dict(meta, after_change=True)
+    if not after_change:
+        return out
+    if not samples:
+        return ac
     return out, ac
 
 
@@ -375,3 +437,46 @@ def with_after_change_keep(samples: SampleSet, ac: AfterChangeSet) -> SampleSet:
     out = SampleSet.concat([samples, sub])
     out.meta = dict(samples.meta, after_change_keep=len(sub))
     return out
+
+
+def scene_windows(scenes: list[Scene], feature_set: str, params: RegionParams = RegionParams(),
+                  smooth_s: float = SMOOTH_S, progress: bool = False, observe=None, observe_seed: int = 0,
+                  noise_levels=(), noise_seed: int = 1000, simulated: bool = False, max_windows: int | None = None,
+                  thin_seed: str = ""):
+    """(samples, after-change windows, description) of one data set's scenes, as training and evaluation take
+    them: the windows as loaded (clean, or re-observed with ``observe`` and seed ``observe_seed``; ``level`` -1)
+    and, per training error level i of ``noise_levels``, a copy re-observed with seed noise_seed + i (``level``
+    i; its windows with a step off the map -- carried beyond every lane by the error -- left out and counted).
+    ``simulated`` marks the windows' source; ``max_windows`` thins every part to at most that many windows (a
+    uniform random subset seeded by ``thin_seed`` and the level; the after-change windows by the same fraction)."""
+    import zlib
+
+    parts = [(observe, observe_seed, -1)] + [(m, noise_seed + i, i) for i, m in enumerate(noise_levels)]
+    sets, acs, desc = [], [], {}
+    for model, seed, lev in parts:
+        s, ac = build_samples_and_after_change(scenes, feature_set, params, smooth_s, progress=progress,
+                                               observe=model, seed=seed)
+        s.level = np.full(len(s), lev, dtype=np.int64)
+        ac.level = np.full(len(ac), lev, dtype=np.int64)
+        if lev >= 0:                   # a training copy: its windows must all be on the map
+            ok = np.all(np.isfinite(s.X.reshape(len(s), -1)), axis=1)
+            ok_ac = np.all(np.isfinite(ac.X.reshape(len(ac), -1)), axis=1)
+            desc.setdefault("noise_copies", []).append(
+                {"level": model.to_dict(), "samples": int(ok.sum()), "off_map_left_out": int((~ok).sum())})
+            s, ac = s.subset(ok), ac.subset(ok_ac)
+        s.simulated = np.full(len(s), simulated)      # the windows' source (training: sim_weight, sim_hmm_share)
+        ac.simulated = np.full(len(ac), simulated)
+        n_all = len(s)
+        if max_windows is not None and n_all > max_windows:
+            crc = zlib.crc32(str(thin_seed).encode())
+            rng = np.random.default_rng(crc if lev < 0 else [crc, lev])
+            s = s.subset(np.sort(rng.choice(n_all, max_windows, replace=False)))
+            m = int(round(len(ac) * max_windows / n_all))
+            ac = ac.subset(np.sort(rng.choice(len(ac), m, replace=False)))
+        sets.append(s)
+        acs.append(ac)
+        if lev < 0:
+            desc.update({"samples": len(s), **({"samples_before_max_windows": n_all} if len(s) < n_all else {}),
+                         **({"observed_with": {**model.to_dict(), "seed": int(seed)}}
+                            if model is not None and not model.clean else {})})
+    return SampleSet.concat(sets), AfterChangeSet.concat(acs), desc

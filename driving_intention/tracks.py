@@ -32,6 +32,9 @@ class Track:
     speed: np.ndarray
     length: float
     width: float
+    # (n, 5) the variances each observation's message reported (var_x, cov_xy, var_y, var_yaw, var_speed,
+    # online.validation.COV_COLUMNS; NaN = not reported); None = no covariance at all (most data sets)
+    cov: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         arrays = {}
@@ -47,6 +50,13 @@ class Track:
             if not np.all(np.isfinite(a)):
                 raise TrackError(f"track {self.vehicle_id!r}: {name} has non-finite values")
             setattr(self, name, a)
+        if self.cov is not None:
+            c = np.asarray(self.cov, dtype=np.float64)
+            if c.shape != (n, 5):
+                raise TrackError(f"track {self.vehicle_id!r}: cov must have shape ({n}, 5), got {c.shape}")
+            if np.any(np.isinf(c)):
+                raise TrackError(f"track {self.vehicle_id!r}: cov has infinite values (NaN = not reported)")
+            self.cov = c
         if n and np.any(np.diff(arrays["t"]) <= 0):
             raise TrackError(f"track {self.vehicle_id!r}: times are not strictly increasing")
         if not (np.isfinite(self.length) and np.isfinite(self.width) and self.length > 0 and self.width > 0):

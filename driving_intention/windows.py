@@ -9,11 +9,17 @@ The rule, shared with the live node (online/) so that both give the same windows
    `MAX_GAP_S` apart are not interpolated across.
 2. *Grid*: window steps sit on absolute multiples of step_s (0.5 s); a step inside the vehicle's
    track (first to last observation) takes its state there, a step outside it is missing.
-3. *Rows*: the feature row of every vehicle at a grid time is computed from the states of all
+3. *Noise*: the error of the vehicle's positions at the grid time, estimated from its observations of the
+   last 6 s and the covariance they report (estimation/noise.py).
+4. *Rows*: the feature row of every vehicle at a grid time is computed from the states of all
    vehicles at that time (features.compute_rows), so surrounding vehicles are taken at the same
-   time as the target.
+   time as the target; its lane is assigned by estimation/map_matching.py (a vehicle whose noisy
+   position wanders over a line and back keeps its lane; one slightly off the map is put on it), in
+   time order along each vehicle's steps.
 
-`scene_series` applies this to every vehicle of a scene and returns its grid rows and lanes.
+`scene_series` applies this to every vehicle of a scene and returns its grid rows and lanes: the
+assigned lane that the features are relative to, and the lane holding the smoothed point itself, which
+the labels use (EVALUATION.md).
 """
 from __future__ import annotations
 
@@ -21,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .estimation import map_matching, noise
 from .features import RegionParams, Snapshot, columns, compute_rows, resolve_feature_set
 from .resample import TIME_EPS, States, states_at, track_windows, window_len  # noqa: F401 (TIME_EPS: re-export)
 from .tracks import Scene, Track
@@ -39,9 +46,17 @@ class VehicleSeries:
     vehicle_id: str
     k: np.ndarray          # (n,) int grid indices, increasing (gaps possible)
     rows: np.ndarray       # (n, F)
-    lane: np.ndarray       # (n,) lane index, -1 off the map
+    lane: np.ndarray       # (n,) the lane assigned (the rows' d1 / d2 are relative to it), -1 off the map
     observed: np.ndarray   # (n,) bool: an observation at the step time (else interpolated)
     step_s: float = STEP_S
+    point_lane: np.ndarray | None = None   # (n,) the lane holding the smoothed point (the labels'); None = lane
+    white: np.ndarray | None = None        # (n,) estimated white position error [m] (estimation/noise.py)
+    drift: np.ndarray | None = None        # (n,) estimated drifting position error [m]
+
+    @property
+    def label_lane(self) -> np.ndarray:
+        """The lane the labels read (EVALUATION.md: the lane that holds the vehicle's reference point)."""
+        return self.lane if self.point_lane is None else self.point_lane
 
     @property
     def t(self) -> np.ndarray:
@@ -49,8 +64,20 @@ class VehicleSeries:
 
 
 def track_values(track: Track) -> np.ndarray:
-    """(n, 5) x, y, cos(heading), sin(heading), speed: what resample.states_at interpolates."""
-    return np.stack([track.x, track.y, np.cos(track.heading), np.sin(track.heading), track.speed], axis=1)
+    """(n, 10) x, y, cos(heading), sin(heading), speed -- what resample.states_at interpolates -- and the
+    reported variances var_x, cov_xy, var_y, var_yaw, var_speed (NaN: none) that estimation.noise reads."""
+    out = np.full((len(track), noise.N_VALUES), np.nan)
+    out[:, 0], out[:, 1], out[:, 2], out[:, 3], out[:, 4] = (track.x, track.y, np.cos(track.heading),
+                                                             np.sin(track.heading), track.speed)
+    if track.cov is not None:
+        out[:, 5:] = track.cov
+    return out
+
+
+def grid_noise(track: Track, g: np.ndarray) -> noise.Noise:
+    """The track's noise estimates at times ``g`` (estimation.noise, windows cut from the track)."""
+    tw, vw = track_windows(track.t, track_values(track), g, min(noise.MAX_OBS + 1, len(track)))
+    return noise.estimate(tw, vw, g)
 
 
 def grid_states(track: Track, g: np.ndarray, smooth_s: float = SMOOTH_S, max_gap_s: float = MAX_GAP_S,
@@ -67,12 +94,15 @@ def scene_series(scene: Scene, feature_set: str, params: RegionParams = RegionPa
     fs = resolve_feature_set(feature_set)
     tracks = [tr for tr in scene.tracks if len(tr)]
     per = []                       # per track: grid indices and states of its covered steps
+    marg = []                      # ... and the lane assignment's margins there, and the noise estimates
     for tr in tracks:
         k0 = int(np.ceil((tr.t_start - TIME_TOL) / step_s))
         k1 = int(np.floor((tr.t_end + TIME_TOL) / step_s))
         ks = np.arange(k0, k1 + 1, dtype=np.int64)
         st = grid_states(tr, ks * step_s, smooth_s, max_gap_s)
         per.append((ks[st.covered], st, st.covered))
+        nz = grid_noise(tr, ks[st.covered] * step_s)
+        marg.append((map_matching.margin(nz.white, nz.drift, nz.reported), nz.white, nz.drift))
     lengths = np.array([tr.length for tr in tracks])
     widths = np.array([tr.width for tr in tracks])
     # every covered (track, grid step) pair
@@ -82,24 +112,32 @@ def scene_series(scene: Scene, feature_set: str, params: RegionParams = RegionPa
     cat = lambda name: np.concatenate([getattr(st, name)[c] for _, st, c in per]) if per else np.zeros(0)  # noqa: E731
     x, y, h, v = cat("x"), cat("y"), cat("heading"), cat("speed")
     exact = np.concatenate([st.exact[c] for _, st, c in per]) if per else np.zeros(0, bool)
+    m_of = np.concatenate([m for m, _, _ in marg]) if marg else np.zeros(0)
     values = np.empty((k_of.size, len(columns(fs))))
     lane = np.empty(k_of.size, dtype=np.int64)
+    point_lane = np.empty(k_of.size, dtype=np.int64)
     # rows of a target-only set do not depend on other vehicles: one batch for the whole scene
     groups = [np.arange(k_of.size)] if fs.startswith("target.") else \
         np.split(np.argsort(k_of, kind="stable"), np.flatnonzero(np.diff(np.sort(k_of, kind="stable"))) + 1)
     for idx in groups:
         if idx.size == 0:
             continue
-        snap = Snapshot(x[idx], y[idx], h[idx], v[idx], lengths[v_of[idx]], widths[v_of[idx]])
+        snap = Snapshot(x[idx], y[idx], h[idx], v[idx], lengths[v_of[idx]], widths[v_of[idx]], m_of[idx])
         rows = compute_rows(scene.lane_map, snap, fs, params)
         values[idx] = rows.values
         lane[idx] = rows.lane
+        point_lane[idx] = rows.point_lane
+    cols = columns(fs)
+    i1, i2 = cols.index("d1"), cols.index("d2")
     out = []
     start = 0
-    for vi, (tr, (ks, _, _)) in enumerate(zip(tracks, per)):
+    for vi, (tr, (ks, _, _), (m, white, drift)) in enumerate(zip(tracks, per, marg)):
         n = ks.size
         if n:
             sl = slice(start, start + n)
-            out.append(VehicleSeries(tr.vehicle_id, ks, values[sl], lane[sl], exact[sl], step_s))
+            rows_v = values[sl]
+            ln, rows_v[:, i1], rows_v[:, i2] = map_matching.stick_series(scene.lane_map, ks, lane[sl], rows_v[:, i1],
+                                                                         rows_v[:, i2], m, 1)
+            out.append(VehicleSeries(tr.vehicle_id, ks, rows_v, ln, exact[sl], step_s, point_lane[sl], white, drift))
         start += n
     return out

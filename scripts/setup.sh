@@ -64,9 +64,9 @@ if ! fresh msgs "$MSG"; then
   mark msgs "$MSG"
 fi
 
-# 4. this package: editable pip install (console scripts in .venv/bin; compiles the C extensions: ros/_wire.c, models/_hmm.c, _resample.c, _lanes.c, _paths.c) and the colcon install
+# 4. this package: editable pip install (console scripts in .venv/bin; compiles the C extensions: ros/_wire.c, models/_hmm.c, _resample.c, _lanes.c, _paths.c, estimation/_noise.c) and the colcon install
 #    tree (install/driving_intention/lib/driving_intention/predictor + ament index entry)
-PKG=$(digest requirements.txt setup.py setup.cfg package.xml driving_intention/ros/_wire.c driving_intention/models/_hmm.c driving_intention/_resample.c driving_intention/_lanes.c driving_intention/_paths.c driving_intention/_buffers.h)-$(find config launch resource -type f | sort | sha256sum | cut -c1-16)
+PKG=$(digest requirements.txt setup.py setup.cfg package.xml driving_intention/ros/_wire.c driving_intention/models/_hmm.c driving_intention/_resample.c driving_intention/_lanes.c driving_intention/_paths.c driving_intention/estimation/_noise.c driving_intention/_buffers.h)-$(find config launch resource -type f | sort | sha256sum | cut -c1-16)
 if ! fresh package "$PKG" || [ ! -x install/driving_intention/lib/driving_intention/predictor ]; then
   say "installing driving_intention into .venv and building the colcon install tree"
   pip_quiet install --no-deps --no-build-isolation -e .

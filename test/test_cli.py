@@ -59,3 +59,30 @@ def test_cli_errors_are_one_line(tmp_path):
     assert r.returncode == 2 and "states must be a positive integer" in r.stderr
     r = run("train", "--data", tmp_path, "--out", tmp_path / "m.npz", check=False)
     assert r.returncode == 2 and "no known dataset format" in r.stderr
+
+
+def test_noise_levels_train_and_cv_noise_score_the_same_windows_through_an_error(slice_dir, tmp_path):
+    """A model trained with noise_levels records them and the noise its windows showed; cv --noise scores the
+    same samples observed through the error with the same fold models (labels from the clean data)."""
+    model = tmp_path / "n.npz"
+    run("train", "--data", slice_dir, "--out", model, "--config", "config/train/discrete.yaml",
+        "--set", "keep_max=300", "--set", "n_iter=3", "--set", "noise_levels=[white0.3]")
+    meta = json.loads(run("inspect", model).stdout)["meta"]
+    assert meta["noise"]["levels"][0]["white_m"] == 0.3
+    lo, hi = meta["noise"]["white"]
+    assert lo < 0.01 and 0.25 < hi < 0.45                # clean windows and their 0.3 m copies
+    cvj = tmp_path / "cv.json"
+    r = run("cv", "--data", slice_dir, "--config", "config/train/discrete.yaml", "--set", "keep_max=300",
+            "--set", "n_iter=3", "--set", "noise_levels=[white0.3]", "--folds", "3", "--noise", "drift1.0",
+            "--json", cvj)
+    assert "observed through drift1.0" in r.stdout
+    cv = json.loads(cvj.read_text())
+    t = cv["tests"]["drift1.0"]
+    assert t["noise"]["drift_m"] == 1.0 and len(t["folds"]) == 3
+    # every sample of the clean data is there observed, scored or counted as without an answer (off the map)
+    missing = t["pooled"].get("n_unanswered_by", {"keep": [0], "left": [0], "right": [0]})
+    for lab in ("keep", "left", "right"):
+        assert t["n"][lab][0] + missing[lab][0] == cv["n"][lab][0], lab
+    assert cv["macro_f1"]["mean"][0] != t["macro_f1"]["mean"][0]
+    bad = run("cv", "--data", slice_dir, "--json", cvj, "--noise", "bogus", check=False)
+    assert bad.returncode == 2 and "unknown error level" in bad.stderr

@@ -15,13 +15,17 @@ over tens of seconds), and headings are off by 1-3 degrees. `ErrorModel` adds su
   message covariance: position variance white^2 + drift^2 per axis, yaw variance, speed variance) or
   left zero, as many trackers and V2X units do.
 
-The same model re-observes the training windows (training setting ``noise_levels``) and writes the noisy
-feeds of ``driving-intention bag`` / ``feeds``; all randomness from the numpy generator it is given.
+The same model re-observes the training windows (training setting ``noise_levels``), the windows of an
+offline evaluation (``evaluate`` / ``cv --noise``) and the noisy feeds of ``driving-intention bag`` / ``feeds``.
+One vehicle's errors come from a generator of its own (`vehicle_rng`: the seed, the scene and the vehicle), so
+an exact-timing bag and the offline re-observation of the same data with the same seed carry the same errors.
+`LEVELS` names the error levels the project measures (``white0.3``, ``drift1.0``, ...).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+import zlib
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -142,3 +146,71 @@ def gauss_markov(t: np.ndarray, sigma: float, tau: float, w: np.ndarray) -> np.n
     for k in range(1, n):
         out[..., k] = a[k - 1] * out[..., k - 1] + b[k - 1] * w[..., k]
     return out
+
+
+def vehicle_rng(seed: int, scene_id: str, vehicle_id) -> np.random.Generator:
+    """The generator of one vehicle's errors (the same for a bag and an offline re-observation)."""
+    return np.random.default_rng([int(seed), 7, zlib.crc32(str(scene_id).encode()),
+                                  zlib.crc32(str(vehicle_id).encode())])
+
+
+def reobserve(scene, model: ErrorModel, seed: int = 0):
+    """``scene`` with every track re-observed with ``model`` at its own times (`vehicle_rng`): a new Scene whose
+    tracks carry the covariance the model reports (Track.cov; None when it reports none). The clean scene is
+    returned as it is for a clean model."""
+    from ..tracks import Scene, Track
+
+    if model.clean:
+        return scene
+    tracks = []
+    for tr in scene.tracks:
+        if not len(tr):
+            tracks.append(tr)
+            continue
+        x, y, h, v, c = model.observe(tr.t - tr.t[0], tr.x, tr.y, tr.heading, tr.speed,
+                                      vehicle_rng(seed, scene.scene_id, tr.vehicle_id))
+        cov = covariance_rows(c) if model.covariance else None
+        tracks.append(Track(tr.vehicle_id, tr.t, x, y, h, v, tr.length, tr.width, cov=cov))
+    return Scene(scene.scene_id, tracks, scene.lane_map, scene.group, scene.source, scene.dt, dict(scene.meta))
+
+
+def covariance_rows(c: np.ndarray) -> np.ndarray:
+    """(n, 5) rows of Batch.cov / Track.cov (var_x, cov_xy, var_y, var_yaw, var_speed; NaN = not reported)
+    of `ErrorModel.observe`'s (n, 3) variances."""
+    c = np.asarray(c, dtype=np.float64)
+    out = np.full((len(c), 5), np.nan)
+    pos = np.where(c[:, 0] > 0, c[:, 0], np.nan)
+    out[:, 0] = pos
+    out[:, 1] = np.where(np.isfinite(pos), 0.0, np.nan)
+    out[:, 2] = pos
+    out[:, 3] = np.where(c[:, 1] > 0, c[:, 1], np.nan)
+    out[:, 4] = np.where(c[:, 2] > 0, c[:, 2], np.nan)
+    return out
+
+
+# the error levels the project measures and trains on (feeds' noise variants, cv / evaluate --noise)
+LEVELS = {
+    "white0.1": ErrorModel(white_m=0.1, heading_deg=0.5),
+    "white0.3": ErrorModel(white_m=0.3, heading_deg=1.0),
+    "white0.5": ErrorModel(white_m=0.5, heading_deg=2.0),
+    "white1.0": ErrorModel(white_m=1.0, heading_deg=3.0),
+    "drift0.5": ErrorModel(drift_m=0.5, drift_tau_s=20.0, heading_deg=1.0),
+    "drift1.0": ErrorModel(drift_m=1.0, drift_tau_s=20.0, heading_deg=2.0),
+    "drift1.5": ErrorModel(drift_m=1.5, drift_tau_s=20.0, heading_deg=3.0),
+}
+LEVELS["drift1.0_nocov"] = replace(LEVELS["drift1.0"], covariance=False)
+LEVELS["white0.3_nocov"] = replace(LEVELS["white0.3"], covariance=False)
+
+
+def level(spec) -> ErrorModel:
+    """An error model from a name of LEVELS, a mapping of ErrorModel fields or an ErrorModel."""
+    if isinstance(spec, ErrorModel):
+        return spec.validate()
+    if isinstance(spec, str):
+        if spec not in LEVELS:
+            raise ErrorModelError(f"unknown error level {spec!r}; named ones: {', '.join(LEVELS)}")
+        return LEVELS[spec]
+    if isinstance(spec, dict):
+        return ErrorModel.from_dict(spec)
+    raise ErrorModelError(f"an error level is a name ({', '.join(LEVELS)}) or a mapping of ErrorModel fields, "
+                          f"got {spec!r}")

@@ -49,6 +49,12 @@ Settings file (config/train/*.yaml), all keys optional::
     n_jobs: 2                     # processes fitting the three HMMs
     smooth_s: 0.5                 # state smoothing of the windows (windows.py)
     region: {l1: 4.0, l2: 6.0, l3: 1.0, l4: 1.5, range_m: 60.0}
+    noise_levels: []              # error levels (estimation.error_model.LEVELS names, e.g. white0.3, drift1.0, or
+                                  # mappings of ErrorModel fields) whose re-observed windows are trained on too:
+                                  # every training scene's windows once more per level, the labels from the clean
+                                  # data; the model records the levels and the noise its windows showed
+    noise_seed: 1000              # the re-observations' seed (level i: noise_seed + i)
+    clean_windows: true           # train on the data's own (clean) windows too; false: on the noise copies only
 
 Standardisation, codebook and HMMs are fitted on the given (training) samples only.
 """
@@ -113,6 +119,9 @@ class TrainSettings:
     n_jobs: int = 2
     smooth_s: float = 0.5
     region: dict = field(default_factory=dict)
+    noise_levels: list = field(default_factory=list)
+    noise_seed: int = 1000
+    clean_windows: bool = True
 
     @classmethod
     def from_dict(cls, d: dict | None, source: str = "settings") -> "TrainSettings":
@@ -186,6 +195,14 @@ class TrainSettings:
         need(isinstance(self.sim_hmm_share, (int, float)) and not isinstance(self.sim_hmm_share, bool)
              and 0 <= self.sim_hmm_share <= 1, f"sim_hmm_share must be a number in 0..1, got {self.sim_hmm_share!r}")
         need(isinstance(self.seed, int), "seed must be an integer")
+        need(isinstance(self.noise_seed, int) and not isinstance(self.noise_seed, bool), "noise_seed must be an integer")
+        need(isinstance(self.noise_levels, list), "noise_levels must be a list of error levels")
+        need(isinstance(self.clean_windows, bool), "clean_windows must be true or false")
+        need(self.clean_windows or self.noise_levels, "clean_windows: false needs noise_levels (something to train on)")
+        try:
+            self.error_models()
+        except ValueError as exc:
+            raise SettingsError(f"{source}: noise_levels: {exc}") from None
         cols = feature_columns(self.feature_set)
         if self.columns is not None:
             need(isinstance(self.columns, list) and self.columns, "columns must be a non-empty list or null")
@@ -225,6 +242,11 @@ class TrainSettings:
 
     def region_params(self) -> RegionParams:
         return RegionParams(**self.region)
+
+    def error_models(self) -> list:
+        """The noise_levels as estimation.ErrorModel objects (in order; level i re-observed with seed noise_seed + i)."""
+        from ..estimation.error_model import level
+        return [level(v) for v in self.noise_levels]
 
     def column_index(self) -> np.ndarray:
         cols = feature_columns(self.feature_set)
@@ -561,8 +583,28 @@ def train(samples: SampleSet, settings: TrainSettings, progress: bool = False, d
         },
         # what the training inputs covered: the node warns when live input leaves it
         "input_ranges": training_ranges(samples.X, s.feature_set, read_columns(model), data_desc),
+        # the position errors it was trained for: the node reports the feed's beside them and warns beyond them
+        "noise": noise_record(samples, s),
     }
     return model.validate()
+
+
+NOISE_PCT = (1.0, 99.0)
+
+
+def noise_record(samples: SampleSet, s: TrainSettings) -> dict:
+    """``meta["noise"]``: the error levels trained on (``levels``, ErrorModel fields; the clean data always) and
+    the estimated white / drifting position error of the training windows at their last step (estimation/noise.py):
+    their NOISE_PCT percentiles, ``white`` and ``drift`` [m]."""
+    out = {"levels": [m.to_dict() for m in s.error_models()], "pct": list(NOISE_PCT), "white": None, "drift": None,
+           "windows": len(samples)}
+    if samples.noise is not None:
+        for j, name in enumerate(("white", "drift")):
+            v = np.asarray(samples.noise, dtype=np.float64)[:, j]
+            v = v[np.isfinite(v)]
+            if v.size:
+                out[name] = [float(np.percentile(v, NOISE_PCT[0])), float(np.percentile(v, NOISE_PCT[1]))]
+    return out
 
 
 def _run(jobs, n_jobs, progress, label):

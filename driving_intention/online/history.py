@@ -3,12 +3,13 @@
 Two stores per vehicle:
 
 * **observations** -- its last ``history_len`` stamped observations (x, y, cos/sin of the heading,
-  speed), sorted by stamp, newest last. In-order observations are appended for all vehicles of a
+  speed, and the variances its message reported: var_x, cov_xy, var_y, var_yaw, var_speed, NaN where
+  none), sorted by stamp, newest last. In-order observations are appended for all vehicles of a
   cycle at once; an observation older than the vehicle's newest (asynchronous V2V, a late array)
   is put in its place when it is at most ``reorder_allowance_s`` older and not a duplicate, else
   refused (`OnlinePredictor` counts why). States at any time come from resample.states_at, the
-  rule the offline windows use.
-* **grid rows** -- a ring of the feature rows, emission log-densities and lanes of the vehicle
+  rule the offline windows use; noise estimates from estimation/noise.py.
+* **grid rows** -- a ring of the feature rows, emission log-densities, lanes and noise estimates of the vehicle
   at grid times (multiples of ``grid_s``), so a window step is computed once, not in every cycle.
   An entry is *final* when it was computed with an observation at or after its time (its state
   was interpolated, not extrapolated) or with a gap on both sides; a provisional entry (the
@@ -18,10 +19,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..estimation import noise as noise_estimate
 from ..resample import SUB_DT, TIME_EPS, States, n_sub_steps, states_at
 
 EMPTY_K = np.iinfo(np.int64).min
 UNKNOWN = 255
+N_VALUES = noise_estimate.N_VALUES      # an observation's values (x, y, cos, sin, speed, five variances)
+
+
+def _padded(vals: np.ndarray) -> np.ndarray:
+    """Observation values (n, V <= N_VALUES) with the missing ones (the reported variances) NaN."""
+    vals = np.asarray(vals, dtype=np.float64)
+    if vals.shape[-1] == N_VALUES:
+        return vals
+    out = np.full(vals.shape[:-1] + (N_VALUES,), np.nan)
+    out[..., :vals.shape[-1]] = vals
+    return out
 
 
 class VehicleHistory:
@@ -47,7 +60,7 @@ class VehicleHistory:
         # observations in a buffer twice as long: the vehicle's K newest are at head .. head + K - 1, an
         # append moves head on by one and writes one place; every K appends the K are moved back to 0
         g("obs_t", (2 * K,), -np.inf)
-        g("obs_v", (2 * K, 5), np.nan)
+        g("obs_v", (2 * K, N_VALUES), np.nan)
         g("head", (), 0, np.int64)
         g("newest", (), -np.inf)
         g("first", (), np.inf)
@@ -61,6 +74,10 @@ class VehicleHistory:
         g("clogb", (R, self.C, self.Q), np.nan)
         g("cfin", (R,), False, bool)              # all of the entry's emissions finite
         g("clane", (R,), -1, np.int64)
+        g("cwhite", (R,), np.nan)                 # noise estimates at the entry's time (estimation/noise.py)
+        g("cdrift", (R,), np.nan)
+        g("cmargin", (R,), 0.0)                   # the lane assignment's margin (estimation/map_matching.py)
+        g("cstate", (R, 4), np.nan)               # the smoothed state there: x, y, heading, speed
         g("prev_int", (), UNKNOWN, np.int64)
         g("length", (), 4.5)
         g("width", (), 1.8)
@@ -129,13 +146,15 @@ class VehicleHistory:
         return self.obs_v[slot, h:h + self.K]
 
     def newest_values(self, slots: np.ndarray) -> np.ndarray:
-        """(n, 5) each vehicle's newest observation."""
+        """(n, N_VALUES) each vehicle's newest observation."""
         return self.obs_v[slots, self.head[slots] + self.K - 1]
 
     def append(self, slots: np.ndarray, t: float, vals: np.ndarray) -> None:
-        """Observations at stamp ``t`` newer than each vehicle's newest (one per slot, vals (n, 5))."""
+        """Observations at stamp ``t`` newer than each vehicle's newest (one per slot, vals (n, V): the first V
+        of the N_VALUES values, the others not reported)."""
         if slots.size == 0:
             return
+        vals = _padded(vals)
         K = self.K
         h = self.head[slots]
         full = h >= K
@@ -155,6 +174,7 @@ class VehicleHistory:
 
     def insert(self, slot: int, t: float, val: np.ndarray) -> None:
         """One observation older than the vehicle's newest, put in its place (the oldest falls out)."""
+        val = _padded(np.asarray(val)[None, :])[0]
         ot = self.times(slot)                      # views: written in place
         ov = self.values(slot)
         pos = int(np.searchsorted(ot, t))          # ot[pos - 1] < t < ot[pos]
@@ -195,6 +215,14 @@ class VehicleHistory:
         ot, ov = self.window(slots, int(after.max()) + 1)
         return states_at(ot, ov, q, smooth_s, max_gap_s, max_extrapolation_s)
 
+    def noise(self, slots: np.ndarray, q: np.ndarray) -> noise_estimate.Noise:
+        """Noise estimates of vehicles ``slots`` at times ``q`` (estimation.noise: the observations of the last
+        SPAN_S seconds, at most MAX_OBS of them, as the offline windows read them)."""
+        q = np.asarray(q, dtype=np.float64)
+        after = (self.obs_t[slots] > q[:, None] + TIME_EPS).sum(axis=1) if slots.size else np.zeros(0, np.int64)
+        ot, ov = self.window(slots, min(self.K, int(after.max(initial=0)) + noise_estimate.MAX_OBS))
+        return noise_estimate.estimate(ot, ov, q)
+
     # ------------------------------------------------------------------ grid rows
     def _ring_places(self, slots: np.ndarray, k: np.ndarray) -> np.ndarray:
         """Flat places in the ring arrays (cap * R, ...) of grid indices k of vehicles ``slots``."""
@@ -217,7 +245,7 @@ class VehicleHistory:
         return (take(self.ck) == k) & (take(self.cfinal) | (take(self.csrc) == self.newest[slots][:, None]))
 
     def store(self, slots: np.ndarray, k: np.ndarray, st: States, rows: np.ndarray, logb: np.ndarray,
-              lane: np.ndarray, final: np.ndarray) -> None:
+              lane: np.ndarray, final: np.ndarray, white: np.ndarray, drift: np.ndarray, margin: np.ndarray) -> None:
         f = self._ring_places(slots, k)               # one index array per write
 
         def put(a, v):
@@ -232,6 +260,36 @@ class VehicleHistory:
         put(self.clogb, logb)
         put(self.cfin, np.isfinite(logb.reshape(len(logb), -1).sum(axis=1)))   # finite sum: all finite
         put(self.clane, lane)
+        put(self.cwhite, white)
+        put(self.cdrift, drift)
+        put(self.cmargin, margin)
+        put(self.cstate, np.stack([st.x, st.y, st.heading, st.speed], axis=1))
+
+    def previous(self, slots: np.ndarray, k: np.ndarray, d1: int, d2: int) -> tuple[np.ndarray, np.ndarray]:
+        """The lane and lane width (d1 + d2 of the feature row; columns ``d1``, ``d2``) of the ring entries of
+        grid indices k (n,) of vehicles ``slots``: -1 / NaN where the ring does not hold a covered entry there."""
+        f = self._ring_places(slots, k)
+        held = (self.ck.reshape(-1)[f] == k) & self.ccov.reshape(-1)[f]
+        rows = self.crows.reshape(-1, self.n_feat)[f]
+        lane = np.where(held, self.clane.reshape(-1)[f], -1)
+        return lane, np.where(held & (lane >= 0), rows[:, d1] + rows[:, d2], np.nan)
+
+    def state_at(self, slots: np.ndarray, k: np.ndarray) -> States:
+        """The smoothed states of the ring entries of grid indices k (n,) of vehicles ``slots`` (covered: the
+        ring holds a covered entry there; NaN elsewhere)."""
+        f = self._ring_places(slots, k)
+        held = (self.ck.reshape(-1)[f] == k) & self.ccov.reshape(-1)[f]
+        a = np.where(held[:, None], self.cstate.reshape(-1, 4)[f], np.nan)
+        no = np.zeros(held.size, dtype=bool)
+        return States(a[:, 0], a[:, 1], a[:, 2], a[:, 3], held, no, no)
+
+    def noise_at(self, slots: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(white, drift, margin) of the ring entries of grid indices k (n,) of vehicles ``slots``: NaN, NaN, 0
+        where the ring does not hold one there."""
+        f = self._ring_places(slots, k)
+        held = self.ck.reshape(-1)[f] == k
+        return (np.where(held, self.cwhite.reshape(-1)[f], np.nan), np.where(held, self.cdrift.reshape(-1)[f], np.nan),
+                np.where(held, self.cmargin.reshape(-1)[f], 0.0))
 
     def gather(self, slots: np.ndarray, k: np.ndarray):
         """The window entries (N, W, ...) of grid indices k (N, W): covered, exact, extrapolated, feature

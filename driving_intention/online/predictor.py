@@ -48,6 +48,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..estimation import map_matching
+from ..estimation.state import ahead
 from ..features import RegionParams, Snapshot, columns, compute_rows
 from ..lanes import LaneMap
 from ..models.input_ranges import InputRanges
@@ -56,8 +58,9 @@ from ..models.scorer import Scorer
 from ..predicted_paths import PathPredictor, PathSettings
 from ..resample import TIME_EPS
 from .config import ConfigError, OnlineConfig  # noqa: F401 (re-exported)
-from .history import UNKNOWN, VehicleHistory
+from .history import N_VALUES, UNKNOWN, VehicleHistory
 from .input_monitor import InputMonitor
+from .noise_monitor import NoiseMonitor
 from .validation import MAX_STAMP_S, Batch, StampGate, vehicle_reasons
 
 # status codes (same values as driving_intention_msgs/VehicleIntention)
@@ -106,8 +109,8 @@ class Answer:
     message_cause: str = ""          # a fixed key for message_reason (counting, logging once per cause)
     notices: Counter = field(default_factory=Counter)   # events that are not rejections (restarts, late data)
     window_end: float = math.nan     # the grid time the windows end at
-    x: np.ndarray | None = None      # position answered: the observation (update) or the state at the
-    #                                  window end (cycle); NaN where there is none
+    x: np.ndarray | None = None      # position answered: the estimated state at the window end (the smoothed
+    #                                  state moved on by its lag, estimation/state.py); NaN where there is none
     y: np.ndarray | None = None
     heading: np.ndarray | None = None
     ttlc: np.ndarray | None = None    # expected time to the line crossing [s]; NaN: keep most likely / no answer
@@ -142,6 +145,7 @@ class OnlinePredictor:
         self.n_feat = len(columns(model.feature_set))
         cols = list(columns(model.feature_set))
         self._v_col = cols.index("v") if "v" in cols else None
+        self._d_cols = (cols.index("d1"), cols.index("d2")) if "d1" in cols and "d2" in cols else None
         self.paths = self._path_predictor(lane_map, self.cfg)
         span_k = (self.cfg.window_steps - 1) * self.cfg.grid_per_step + 1
         self.history = VehicleHistory(self.n_feat, self.scorer.C, self.scorer.Q, history_len=self.cfg.history_len,
@@ -149,6 +153,8 @@ class OnlinePredictor:
         self.gate = StampGate(self.cfg)
         self.monitor = InputMonitor(InputRanges.from_model(model), self.cfg.ood_window_s, self.cfg.ood_warn_share,
                                     self.cfg.ood_min_answers)
+        self.noise_monitor = NoiseMonitor(model.meta.get("noise"), self.cfg.ood_window_s, self.cfg.ood_warn_share,
+                                          self.cfg.ood_min_answers)
         self.counters = Counter()
         self.rejections = Counter()
         self._notices = Counter()
@@ -212,9 +218,10 @@ class OnlinePredictor:
         old, self.cfg = self.cfg, cfg
         self.gate.cfg = cfg
         self._prior_weight = self._prior(cfg)
-        self.monitor.window_s = float(cfg.ood_window_s)
-        self.monitor.warn_share = float(cfg.ood_warn_share)
-        self.monitor.min_answers = int(cfg.ood_min_answers)
+        for mon in (self.monitor, self.noise_monitor):
+            mon.window_s = float(cfg.ood_window_s)
+            mon.warn_share = float(cfg.ood_warn_share)
+            mon.min_answers = int(cfg.ood_min_answers)
         self.over_limit_reason = f"beyond max_vehicles = {cfg.max_vehicles} vehicles in one message"
         if (cfg.paths, cfg.path_horizon_s, cfg.path_step_s) != (old.paths, old.path_horizon_s, old.path_step_s):
             self.paths = self._path_predictor(self.lane_map, cfg)
@@ -256,12 +263,13 @@ class OnlinePredictor:
             if acc.size == n:            # the usual message, every vehicle accepted: the part is the answer
                 ans = part               # (its reasons are those of the accepted vehicles, as below)
                 ans.ids = list(batch.ids)
-                ans.x, ans.y, ans.heading = (np.array(a, dtype=np.float64) for a in (batch.x, batch.y, batch.heading))
             else:
                 ans = self._blank(stamp, batch.ids, reasons)
                 _fill(ans, acc, part)
-                ans.x[acc], ans.y[acc], ans.heading[acc] = batch.x[acc], batch.y[acc], batch.heading[acc]
                 ans.window_end = part.window_end
+            miss = acc[~np.isfinite(ans.x[acc])]    # (a state at the window end is always there for a vehicle
+            if miss.size:                            # observed at its stamp; in case: the observation itself)
+                ans.x[miss], ans.y[miss], ans.heading[miss] = batch.x[miss], batch.y[miss], batch.heading[miss]
         else:
             ans = self._blank(stamp, batch.ids, reasons)
             ans.window_end = self._grid_time(stamp)
@@ -308,7 +316,7 @@ class OnlinePredictor:
             pend = {v: r for (v, r), m in zip(pend.items(), self._mine(list(pend))) if m}
         keep = np.fromiter((vid not in pend for vid in ids), dtype=bool, count=len(ids))
         ids_ok = [vid for vid, k in zip(ids, keep) if k]
-        part = self._answer(t, slots[keep], positions=True) if keep.any() else None
+        part = self._answer(t, slots[keep]) if keep.any() else None
         out_ids = ids_ok + list(pend)
         ans = self._blank(t, out_ids, [""] * len(ids_ok) + [pend[v] for v in pend])
         if part is not None:
@@ -334,6 +342,7 @@ class OnlinePredictor:
         self.history.reset()
         self.gate.reset()
         self.monitor.reset()
+        self.noise_monitor.reset()
         self._pending.clear()
         self.counters["restarts"] += 1
 
@@ -363,6 +372,7 @@ class OnlinePredictor:
         if reset:
             self.history.reset()
             self.monitor.reset()
+            self.noise_monitor.reset()
             self.counters["time_resets"] += 1
         return ok, reason
 
@@ -372,6 +382,12 @@ class OnlinePredictor:
         cfg = self.cfg
         H = self.history
         reasons = vehicle_reasons(b, cfg)
+        if b.cov_notes is not None:          # covariances ignored (the vehicles are taken): counted, logged once
+            for i, note in enumerate(b.cov_notes):
+                if note and not reasons[i]:
+                    self.counters["covariance_ignored"] += 1
+                    for part in note.split("; "):
+                        self._notices[part] += 1
         n = len(b)
         valid = np.array([r == "" for r in reasons], dtype=bool)
         idx = np.flatnonzero(valid)
@@ -402,7 +418,11 @@ class OnlinePredictor:
             slots[new] = H.slots_for([b.ids[i] for i in idx[new]])
         H.length[slots] = b.length[idx]
         H.width[slots] = b.width[idx]
-        vals = np.stack([b.x[idx], b.y[idx], np.cos(b.heading[idx]), np.sin(b.heading[idx]), b.speed[idx]], axis=1)
+        vals = np.full((idx.size, N_VALUES), np.nan)
+        vals[:, 0], vals[:, 1], vals[:, 2], vals[:, 3], vals[:, 4] = (b.x[idx], b.y[idx], np.cos(b.heading[idx]),
+                                                                      np.sin(b.heading[idx]), b.speed[idx])
+        if b.cov is not None:
+            vals[:, 5:] = b.cov[idx]
         in_order = ~(H.newest[slots] >= stamp - TIME_EPS)
         if in_order.any():
             self._append(stamp, slots[in_order], vals[in_order])
@@ -505,6 +525,8 @@ class OnlinePredictor:
         pk = kk[a, w]
         g = pk * cfg.grid_s
         st = H.states(ps, g, cfg.smooth_s, cfg.max_gap_s, cfg.max_extrapolation_s)
+        nz = H.noise(ps, g)
+        m = map_matching.margin(nz.white, nz.drift, nz.reported)
         newest = H.newest[ps]
         final = (newest >= g - TIME_EPS) | (H.first[ps] > g + TIME_EPS)
         rows = np.full((ps.size, self.n_feat), np.nan)
@@ -517,20 +539,55 @@ class OnlinePredictor:
                 order = cov[np.argsort(pk[cov], kind="stable")]
                 groups = np.split(order, np.flatnonzero(np.diff(pk[order])) + 1)
             for grp in groups:
-                r, ln = self._rows_of(ps[grp], g[grp], st, grp)
+                r, ln = self._rows_of(ps[grp], g[grp], st, grp, m[grp], pk[grp[0]])
                 rows[grp] = r
                 lane[grp] = ln
+            self._stick(ps, pk, cov, rows, lane, m)
         logb = np.full((ps.size, self.scorer.C, self.scorer.Q), np.nan)
         if cov.size:
             logb[cov] = self.scorer.log_emissions(rows[cov])
-        H.store(ps, pk, st, rows, logb, lane, final)
+        H.store(ps, pk, st, rows, logb, lane, final, nz.white, nz.drift, m)
 
-    def _rows_of(self, ps: np.ndarray, g: np.ndarray, st, grp: np.ndarray):
-        """Feature rows of the pairs ``grp`` (all at one grid time unless the set is target-only)."""
+    def _stick(self, ps: np.ndarray, pk: np.ndarray, cov: np.ndarray, rows: np.ndarray, lane: np.ndarray,
+               m: np.ndarray) -> None:
+        """The sticky lane (estimation/map_matching.py) of the new rows ``cov``, in time order: a step's previous
+        step (step_s earlier) comes from this call when it is among the new rows (a vehicle's first window),
+        else from the ring."""
+        cand = cov[m[cov] > 0]
+        if not cand.size or self._d_cols is None:
+            return
+        i1, i2 = self._d_cols
+        gps = self.cfg.grid_per_step
+        H = self.history
+        order = cand[np.argsort(pk[cand], kind="stable")]
+        groups = np.split(order, np.flatnonzero(np.diff(pk[order])) + 1)
+        if len(groups) > 1:        # (slot, grid index) keys of this call's rows, for the previous steps among them
+            base = int(pk.min()) - gps
+            span = int(pk.max()) - base + 1
+            keys = ps * span + (pk - base)
+            sorter = np.argsort(keys, kind="stable")
+            sorted_keys = keys[sorter]
+        for grp in groups:
+            prev_k = pk[grp] - gps
+            prev_lane, prev_width = H.previous(ps[grp], prev_k, i1, i2)
+            if len(groups) > 1:
+                q = ps[grp] * span + (prev_k - base)
+                pos = np.minimum(np.searchsorted(sorted_keys, q), sorted_keys.size - 1)
+                here = sorted_keys[pos] == q
+                if here.any():
+                    j = sorter[pos[here]]
+                    prev_lane[here] = lane[j]
+                    prev_width[here] = np.where(lane[j] >= 0, rows[j, i1] + rows[j, i2], np.nan)
+            lane[grp], rows[grp, i1], rows[grp, i2] = map_matching.stick(self.lane_map, lane[grp], rows[grp, i1],
+                                                                         rows[grp, i2], prev_lane, prev_width, m[grp])
+
+    def _rows_of(self, ps: np.ndarray, g: np.ndarray, st, grp: np.ndarray, margin: np.ndarray, k: int):
+        """Feature rows of the pairs ``grp`` (all at one grid time, index ``k``, unless the set is target-only),
+        each vehicle placed on the lane map with its lane assignment's ``margin``."""
         H = self.history
         lengths, widths = H.length[ps], H.width[ps]
         if self._target_only:
-            snap = Snapshot(st.x[grp], st.y[grp], st.heading[grp], st.speed[grp], lengths, widths)
+            snap = Snapshot(st.x[grp], st.y[grp], st.heading[grp], st.speed[grp], lengths, widths, margin)
             rows = compute_rows(self.lane_map, snap, self.model.feature_set, self.region)
             return rows.values, rows.lane
         # surrounding vehicles: every tracked vehicle's state at the same instant
@@ -545,16 +602,18 @@ class OnlinePredictor:
             nw = H.newest[others]
             keep &= (nw >= g[0] - TIME_EPS) | (nw >= self.gate.newest - self._recency)
         o = others[keep]
+        # the other vehicles' margins: their own at this grid time, where the ring holds them
+        _, _, o_margin = H.noise_at(o, np.full(o.size, k, dtype=np.int64))
         snap = Snapshot(np.r_[st.x[grp], ctx.x[keep]], np.r_[st.y[grp], ctx.y[keep]],
                         np.r_[st.heading[grp], ctx.heading[keep]], np.r_[st.speed[grp], ctx.speed[keep]],
-                        np.r_[lengths, H.length[o]], np.r_[widths, H.width[o]])
+                        np.r_[lengths, H.length[o]], np.r_[widths, H.width[o]], np.r_[margin, o_margin])
         rows = compute_rows(self.lane_map, snap, self.model.feature_set, self.region)
         m = grp.size
         return rows.values[:m], rows.lane[:m]
 
-    def _answer(self, t: float, slots: np.ndarray, positions: bool = False) -> Answer:
-        """Predict the vehicles ``slots`` at time ``t`` (all tracked, observations taken in); with
-        ``positions`` also their states at the window end (the answer's x, y, heading)."""
+    def _answer(self, t: float, slots: np.ndarray) -> Answer:
+        """Predict the vehicles ``slots`` at time ``t`` (all tracked, observations taken in), with their states
+        at the window end (the answer's x, y, heading: estimation/state.py)."""
         cfg = self.cfg
         H = self.history
         N = slots.size
@@ -614,6 +673,9 @@ class OnlinePredictor:
                 prob = prob / prob.sum(axis=1, keepdims=True)
         good = score & np.all(np.isfinite(prob), axis=1)
         self.monitor.add(t, rows_w[good, -1, :])        # the newest rows of the answered vehicles
+        if good.any():
+            white, drift, _ = H.noise_at(slots[good], kk[good, -1])
+            self.noise_monitor.add(t, white, drift)
         status = np.where(cov[:, -1] & ~on_map, STATUS_OFF_MAP,
                           np.where(good, STATUS_OK, STATUS_INSUFFICIENT_HISTORY))
         best = self._intention(slots, prob, good)
@@ -637,10 +699,11 @@ class OnlinePredictor:
         self.counters["not_ready"] += int((status == STATUS_INSUFFICIENT_HISTORY).sum())
         self.counters["off_map"] += int((status == STATUS_OFF_MAP).sum())
         nan = np.full(N, np.nan)
-        # the position answered (markers, the start of the predicted paths): interpolated at the window end,
-        # not smoothed (the smoothing mean lags by about smooth_s / 2: 3 m at 15 m/s)
-        end = H.states(slots, np.full(N, kk[0, -1] * cfg.grid_s), 0.0, cfg.max_gap_s,
-                       cfg.max_extrapolation_s) if N and positions else None
+        # the position answered (markers, the start of the predicted paths): the smoothed state at the window end
+        # moved on by the smoothing's lag (estimation/state.py: a noisy position's error averaged, no lag)
+        end = H.state_at(slots, kk[:, -1]) if N else None
+        if end is not None:
+            end.x, end.y = ahead(end, cfg.smooth_s)
         speed = rows_w[:, -1, self._v_col] if self._v_col is not None and N else nan
         return Answer(t, [None] * N, status, reason, np.where(good, best, UNKNOWN), prob, ll,
                       n_exact, n_cov - n_exact, lane_ids, window_end=float(kk[0, -1] * cfg.grid_s) if N else math.nan,

@@ -81,7 +81,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-import zlib
 from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
@@ -91,7 +90,7 @@ import numpy as np
 from ..datasets.rosbag import (GROUND_TRUTH_FORMAT, GROUND_TRUTH_TOPIC, GROUND_TRUTH_VERSION, INPUT_TOPIC,
                                LANE_MAP_TOPIC, NS, ODOMETRY_TOPIC, ODOMETRY_TYPE, STRING_TYPE, TRACKED_TYPE, stamp_ns,
                                time_restore_method)
-from ..estimation.error_model import ErrorModel, ErrorModelError
+from ..estimation.error_model import ErrorModel, ErrorModelError, vehicle_rng
 from ..lanes import LaneMap
 from ..resample import states_at, track_windows, window_len
 from ..tracks import Scene
@@ -450,9 +449,9 @@ def _noise(rng, n: int, feed: Feed):
 
 
 def _error_rng(feed: Feed, scene_id: str, vehicle_id) -> np.random.Generator:
-    """The generator of one vehicle's errors: its own, so that the feed's timing draws stay as without them."""
-    return np.random.default_rng([int(feed.seed), 7, zlib.crc32(str(scene_id).encode()),
-                                  zlib.crc32(str(vehicle_id).encode())])
+    """The generator of one vehicle's errors: its own, so that the feed's timing draws stay as without them
+    (the one an offline re-observation with the same seed uses too)."""
+    return vehicle_rng(int(feed.seed), scene_id, vehicle_id)
 
 
 def _observed(feed: Feed, scene_id: str, vehicle_id, ns: np.ndarray, x, y, h, v, mask=None):

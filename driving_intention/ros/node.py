@@ -499,15 +499,36 @@ class PredictorShell:
         for r, n in sorted(pr.rejections.items()):
             values[f"rejected: {r}"] = n
         alerts = self._input_ranges(values)
-        level = 1 if rejected or self._bad_types_now or alerts else 0
+        noisy = self._position_error(values)
+        level = 1 if rejected or self._bad_types_now or alerts or noisy else 0
         msg = f"{pr.tracked} vehicles tracked, {rejected} inputs rejected" if rejected else f"{pr.tracked} vehicles tracked"
         if self._bad_types_now:
             msg += f"; publisher(s) of the wrong type on {self.sub.topic_name}: {', '.join(self._bad_types_now)}"
         if alerts:
             msg += "; input outside the model's training range: " + ", ".join(
                 f"{a.column} {a.side} ({a.share:.0%})" for a in alerts)
+        if noisy:
+            msg += "; feed noisier than the model's training"
         self.diag_pub.publish(convert.diagnostics(header, "driving_intention: predictor", self.get_name(), level,
                                                   msg, values))
+
+    def _position_error(self, values: dict) -> bool:
+        """Diagnostics values of the position-error monitor (the feed's white and drifting error beside the model's
+        training); a warning once when the feed is noisier than that. Returns whether it is."""
+        mon = self.predictor.noise_monitor
+        s = mon.summary()
+        for k in ("white", "drift"):
+            med = s.get(f"{k}_median")
+            values[f"position_error_{k}_m"] = "unknown" if med is None else f"{med:.3f}"
+            values[f"position_error_{k}_trained_m"] = ("unknown (the model file records no noise levels)"
+                                                       if mon.trained[k] is None else f"{mon.trained[k]:.3f}")
+            share = s.get(f"{k}_beyond_training")
+            if share is not None:
+                values[f"position_error_{k}_beyond_training_share"] = f"{share:.3f}"
+        text = mon.alert()
+        if text:
+            self._log_once("noise beyond training", text, prefix="")
+        return text is not None
 
     def _input_ranges(self, values: dict) -> list:
         """Diagnostics values of the input monitor; a warning once per feature and side that is out of the
