@@ -60,3 +60,30 @@ def test_bad_arguments_raise():
         noise._noise.estimate(t, np.zeros((2, 3, 5)), q, out, 2, 3, 5, 6.0)   # too few values
     with pytest.raises(TypeError):
         noise._noise.estimate(t.astype(np.float32), v, q, out, 2, 3, 10, 6.0)
+
+
+def test_the_live_history_read_in_place_equals_its_windows():
+    """history.noise reads the ring buffers in place (estimate_history); the same estimates as the windows'."""
+    from driving_intention.online.history import VehicleHistory
+    rng = np.random.default_rng(5)
+    H = VehicleHistory(5, 1, 1, history_len=64)
+    slots = H.slots_for([f"v{i}" for i in range(30)])
+    model = ErrorModel(white_m=0.3, heading_deg=1.0)
+    for k in range(150):                       # past K appends: the buffer's head wraps
+        t = 1000.0 + 0.1 * k
+        vals = np.full((30, noise.N_VALUES), np.nan)
+        vals[:, 0] = 12 * 0.1 * k + rng.normal(0, 0.3, 30)
+        vals[:, 1] = rng.normal(0, 0.3, 30)
+        h = rng.normal(0, 0.02, 30)
+        vals[:, 2], vals[:, 3], vals[:, 4] = np.cos(h), np.sin(h), 12.0
+        vals[:, 5] = vals[:, 7] = np.where(np.arange(30) % 2, 0.09, np.nan)
+        H.append(slots, t, vals)
+    q = 1000.0 + 0.1 * 149 - rng.uniform(0, 2, 30)
+    a = H.noise(slots, q)
+    ot, ov = H.window(slots)
+    b = noise._estimate_numpy(ot, ov, q, noise.SPAN_S)
+    for name in ("white", "drift", "heading", "reported"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9, atol=1e-12, equal_nan=True)
+    with pytest.raises(ValueError):
+        noise._noise.estimate_history(H.obs_t, H.obs_v, H.head, np.array([10 ** 6]), q[:1], np.empty((4, 1)), 1,
+                                      H.obs_t.shape[0], H.K, noise.N_VALUES, 6.0)

@@ -31,7 +31,9 @@
 #define DRIFT_TAU_S 20.0
 #define MEAN_ABS 1.2533141373155003      /* sqrt(pi / 2): std / mean |N(0, std)| */
 #define MEDIAN_CHI2_1 0.4549364231195725
-#define SQRT_1_5 1.224744871391589
+#define INV_SQRT_1_5 0.816496580927726
+#define EVEN_TOL 1e-6
+#define RATE_PER_LEVEL 0.3123157873028067  /* sqrt(2 (1 - exp(-1 s / 20 s))): the drift's 1 s rate per unit level */
 enum { X, Y, COS, SIN, SPEED, VAR_X, COV_XY, VAR_Y, VAR_YAW, VAR_SPEED };
 
 /* the k-th smallest of a[0 .. n-1] (0-based), reordering a */
@@ -90,11 +92,110 @@ static int second_differences(const double *z, const double *tt, int n, double *
     int m = 0;
     for (int j = 1; j + 1 < n; j++) {
         double span = tt[j + 1] - tt[j - 1];
-        double a = (tt[j + 1] - tt[j]) / span, b = 1.0 - a;
+        double a = (tt[j + 1] - tt[j]) / span;
+        int even = fabs(a - 0.5) < EVEN_TOL;       /* even spacing (to stamp rounding): the constant norm */
+        a = even ? 0.5 : a;
+        double b = 1.0 - a;
         double v = z[j] - (a * z[j - 1] + b * z[j + 1]);
-        r[m++] = fabs(v) / (a == 0.5 ? SQRT_1_5 : sqrt(1.0 + a * a + b * b));
+        r[m++] = even ? fabs(v) * INV_SQRT_1_5 : fabs(v) / sqrt(1.0 + a * a + b * b);
     }
     return m;
+}
+
+/* the estimates of one query at q from its K observations t (ascending, -inf places at the front) and their
+ * values va (K x V): writes out[0 * stride], out[1 * stride], out[2 * stride], out[3 * stride] */
+static void estimate_row(const double *t, const double *va, Py_ssize_t K, Py_ssize_t V, double q, double span_s,
+                         double *out, Py_ssize_t stride) {
+    double white = NAN, drift = NAN, heading = NAN, rep = NAN;
+    /* the block of observations in [q - span, q], at most MAX_OBS, newest last */
+    Py_ssize_t hi = K - 1, lo = 0;            /* the newest at or before q (times ascending: from the end) */
+    while (hi >= 0 && !(t[hi] <= q + TIME_EPS))
+        hi--;
+    if (hi >= 0) {
+        lo = hi;
+        while (lo - 1 >= 0 && t[lo - 1] >= q - span_s - TIME_EPS && hi - (lo - 1) + 1 <= MAX_OBS)
+            lo--;
+        if (!(t[hi] >= q - span_s - TIME_EPS))
+            hi = -1;
+    }
+    int n = hi >= 0 ? (int)(hi - lo + 1) : 0;
+    if (n > 0) {
+        double c = 0.0, s = 0.0;
+        for (int j = 0; j < n; j++) {
+            c += va[(lo + j) * V + COS];
+            s += va[(lo + j) * V + SIN];
+        }
+        double norm = hypot(c, s);
+        norm = norm > 0 ? norm : 1.0;
+        c /= norm;
+        s /= norm;
+        const double *last = va + hi * V;
+        double x0 = last[X], y0 = last[Y];
+        double lat[MAX_OBS], tt[MAX_OBS], rel[MAX_OBS], u[MAX_OBS], cum[MAX_OBS], r[MAX_OBS], sp_sum = 0.0;
+        for (int j = 0; j < n; j++) {
+            const double *v = va + (lo + j) * V;
+            lat[j] = -(v[X] - x0) * s + (v[Y] - y0) * c;
+            tt[j] = t[lo + j] - q;
+            rel[j] = v[SIN] * c - v[COS] * s;
+            double sp = isfinite(v[SPEED]) ? v[SPEED] : 0.0;
+            sp_sum += sp;
+            u[j] = sp * rel[j];
+        }
+        int n_r = second_differences(lat, tt, n, r);
+        double w_track = n_r > 0 ? mean(r, n_r) * MEAN_ABS : NAN;
+        int n_h = second_differences(rel, tt, n, r);
+        double h_track = n_h > 0 ? mean(r, n_h) * MEAN_ABS : NAN;
+        cum[0] = 0.0;
+        for (int j = 1; j < n; j++)
+            cum[j] = cum[j - 1] + 0.5 * (u[j] + u[j - 1]) * (tt[j] - tt[j - 1]);
+        double step = n > 1 ? (tt[n - 1] - tt[0]) / (double)(n - 1) : NAN;
+        Py_ssize_t lag = 0;
+        if (isfinite(step) && step > 0)
+            lag = (Py_ssize_t)nearbyint(DRIFT_LAG_S / step);
+        if (lag < 1)
+            lag = 1;
+        if (lag > (K - 1 > 1 ? K - 1 : 1))
+            lag = K - 1 > 1 ? K - 1 : 1;
+        int n_p = 0;
+        for (int j = 0; j + lag < n; j++) {
+            double dtp = tt[j + lag] - tt[j];
+            if (fabs(dtp - DRIFT_LAG_S) <= 0.3 * DRIFT_LAG_S) {
+                double d = (lat[j + lag] - lat[j]) - (cum[j + lag] - cum[j]);
+                r[n_p++] = d * d;
+            }
+        }
+        double med2 = median(r, n_p);
+        double vbar = sp_sum / (double)n;
+        double hh = isnan(h_track) ? 0.0 : h_track, ww = isnan(w_track) ? 0.0 : w_track;
+        double head_int = (vbar * hh) * (vbar * hh) * (isfinite(step) ? step : 0.1) * DRIFT_LAG_S;
+        double excess = med2 / MEDIAN_CHI2_1 - 2.0 * ww * ww - head_int;
+        double d_track = isnan(excess) ? NAN : sqrt(excess > 0.0 ? excess : 0.0) / RATE_PER_LEVEL;
+        int enough = n >= MIN_OBS;
+        white = enough && n_r >= 3 ? w_track : NAN;
+        heading = enough && n_r >= 3 ? h_track : NAN;
+        d_track = enough && n_p >= 3 ? d_track : NAN;
+        double vx = last[VAR_X], vy = last[VAR_Y], vyaw = last[VAR_YAW];
+        if (isfinite(vx) && isfinite(vy)) {
+            double m = 0.5 * (vx + vy);
+            rep = sqrt(m > 0.0 ? m : 0.0);
+        }
+        double rep_h = NAN;
+        if (isfinite(vyaw))
+            rep_h = sqrt(vyaw > 0.0 ? vyaw : 0.0);
+        if (isfinite(rep)) {
+            double w = isfinite(white) ? (white < rep ? white : rep) : rep;
+            double ex = rep * rep - (isnan(w) ? 0.0 : w) * (isnan(w) ? 0.0 : w);
+            white = w;
+            drift = sqrt(ex > 0.0 ? ex : 0.0);
+        } else {
+            drift = d_track;
+        }
+        if (isfinite(rep_h))
+            heading = isfinite(heading) ? (heading < rep_h ? heading : rep_h) : rep_h;
+    }    out[0] = white;
+    out[stride] = drift;
+    out[2 * stride] = heading;
+    out[3 * stride] = rep;
 }
 
 static PyObject *estimate(PyObject *self, PyObject *args) {
@@ -117,105 +218,9 @@ static PyObject *estimate(PyObject *self, PyObject *args) {
         goto done;
     const double *T = b[0].buf, *VA = b[1].buf, *Q = b[2].buf;
     double *out = b[3].buf;
-    const double rate_per_level = sqrt(2.0 * (1.0 - exp(-DRIFT_LAG_S / DRIFT_TAU_S)));
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t p = 0; p < P; p++) {
-        const double *t = T + p * K;
-        const double *va = VA + p * K * V;
-        const double q = Q[p];
-        double white = NAN, drift = NAN, heading = NAN, rep = NAN;
-        /* the block of observations in [q - span, q], at most MAX_OBS, newest last */
-        Py_ssize_t hi = -1, lo = 0;
-        for (Py_ssize_t k = 0; k < K; k++)
-            if (t[k] <= q + TIME_EPS)
-                hi = k;
-        if (hi >= 0) {
-            lo = hi;
-            while (lo - 1 >= 0 && t[lo - 1] >= q - span_s - TIME_EPS && hi - (lo - 1) + 1 <= MAX_OBS)
-                lo--;
-            if (!(t[hi] >= q - span_s - TIME_EPS))
-                hi = -1;
-        }
-        int n = hi >= 0 ? (int)(hi - lo + 1) : 0;
-        if (n > 0) {
-            double c = 0.0, s = 0.0;
-            for (int j = 0; j < n; j++) {
-                c += va[(lo + j) * V + COS];
-                s += va[(lo + j) * V + SIN];
-            }
-            double norm = hypot(c, s);
-            norm = norm > 0 ? norm : 1.0;
-            c /= norm;
-            s /= norm;
-            const double *last = va + hi * V;
-            double x0 = last[X], y0 = last[Y];
-            double lat[MAX_OBS], tt[MAX_OBS], rel[MAX_OBS], u[MAX_OBS], cum[MAX_OBS], r[MAX_OBS], sp_sum = 0.0;
-            for (int j = 0; j < n; j++) {
-                const double *v = va + (lo + j) * V;
-                lat[j] = -(v[X] - x0) * s + (v[Y] - y0) * c;
-                tt[j] = t[lo + j] - q;
-                rel[j] = v[SIN] * c - v[COS] * s;
-                double sp = isfinite(v[SPEED]) ? v[SPEED] : 0.0;
-                sp_sum += sp;
-                u[j] = sp * rel[j];
-            }
-            int n_r = second_differences(lat, tt, n, r);
-            double w_track = n_r > 0 ? mean(r, n_r) * MEAN_ABS : NAN;
-            int n_h = second_differences(rel, tt, n, r);
-            double h_track = n_h > 0 ? mean(r, n_h) * MEAN_ABS : NAN;
-            cum[0] = 0.0;
-            for (int j = 1; j < n; j++)
-                cum[j] = cum[j - 1] + 0.5 * (u[j] + u[j - 1]) * (tt[j] - tt[j - 1]);
-            double step = n > 1 ? (tt[n - 1] - tt[0]) / (double)(n - 1) : NAN;
-            Py_ssize_t lag = 0;
-            if (isfinite(step) && step > 0)
-                lag = (Py_ssize_t)nearbyint(DRIFT_LAG_S / step);
-            if (lag < 1)
-                lag = 1;
-            if (lag > (K - 1 > 1 ? K - 1 : 1))
-                lag = K - 1 > 1 ? K - 1 : 1;
-            int n_p = 0;
-            for (int j = 0; j + lag < n; j++) {
-                double dtp = tt[j + lag] - tt[j];
-                if (fabs(dtp - DRIFT_LAG_S) <= 0.3 * DRIFT_LAG_S) {
-                    double d = (lat[j + lag] - lat[j]) - (cum[j + lag] - cum[j]);
-                    r[n_p++] = d * d;
-                }
-            }
-            double med2 = median(r, n_p);
-            double vbar = sp_sum / (double)n;
-            double hh = isnan(h_track) ? 0.0 : h_track, ww = isnan(w_track) ? 0.0 : w_track;
-            double head_int = (vbar * hh) * (vbar * hh) * (isfinite(step) ? step : 0.1) * DRIFT_LAG_S;
-            double excess = med2 / MEDIAN_CHI2_1 - 2.0 * ww * ww - head_int;
-            double d_track = isnan(excess) ? NAN : sqrt(excess > 0.0 ? excess : 0.0) / rate_per_level;
-            int enough = n >= MIN_OBS;
-            white = enough && n_r >= 3 ? w_track : NAN;
-            heading = enough && n_r >= 3 ? h_track : NAN;
-            d_track = enough && n_p >= 3 ? d_track : NAN;
-            double vx = last[VAR_X], vy = last[VAR_Y], vyaw = last[VAR_YAW];
-            if (isfinite(vx) && isfinite(vy)) {
-                double m = 0.5 * (vx + vy);
-                rep = sqrt(m > 0.0 ? m : 0.0);
-            }
-            double rep_h = NAN;
-            if (isfinite(vyaw))
-                rep_h = sqrt(vyaw > 0.0 ? vyaw : 0.0);
-            if (isfinite(rep)) {
-                double w = isfinite(white) ? (white < rep ? white : rep) : rep;
-                double ex = rep * rep - (isnan(w) ? 0.0 : w) * (isnan(w) ? 0.0 : w);
-                white = w;
-                drift = sqrt(ex > 0.0 ? ex : 0.0);
-            } else {
-                drift = d_track;
-            }
-            if (isfinite(rep_h))
-                heading = isfinite(heading) ? (heading < rep_h ? heading : rep_h) : rep_h;
-        }
-        out[p] = white;
-        out[P + p] = drift;
-        out[2 * P + p] = heading;
-        out[3 * P + p] = rep;
-    }
+    for (Py_ssize_t p = 0; p < P; p++)
+        estimate_row(T + p * K, VA + p * K * V, K, V, Q[p], span_s, out + p, P);
     Py_END_ALLOW_THREADS
     Py_INCREF(Py_None);
     res = Py_None;
@@ -224,8 +229,52 @@ done:
     return res;
 }
 
+/* the same, read in place from the live history's buffers (online/history.py): vehicle slots[p]'s K newest
+ * observations are obs_t[slot, head[slot] .. head[slot] + K - 1] of a (cap, 2K) buffer */
+static PyObject *estimate_history(PyObject *self, PyObject *args) {
+    PyObject *ot, *ov, *oh, *os, *oq, *oo;
+    Py_ssize_t P, cap, K, V;
+    double span_s;
+    if (!PyArg_ParseTuple(args, "OOOOOOnnnnd", &ot, &ov, &oh, &os, &oq, &oo, &P, &cap, &K, &V, &span_s))
+        return NULL;
+    if (P < 0 || cap < 0 || K < 1 || V < 10) {
+        PyErr_SetString(PyExc_ValueError, "estimate_history: need P >= 0, cap >= 0, K >= 1, V >= 10");
+        return NULL;
+    }
+    Py_buffer b[6];
+    int have[6] = {0, 0, 0, 0, 0, 0};
+    PyObject *res = NULL;
+    if (di_buffer(ot, &b[0], &have[0], cap * 2 * K, DI_F64, 0, "estimate_history", "obs_t") < 0 ||
+        di_buffer(ov, &b[1], &have[1], cap * 2 * K * V, DI_F64, 0, "estimate_history", "obs_v") < 0 ||
+        di_buffer(oh, &b[2], &have[2], cap, DI_I64, 0, "estimate_history", "head") < 0 ||
+        di_buffer(os, &b[3], &have[3], P, DI_I64, 0, "estimate_history", "slots") < 0 ||
+        di_buffer(oq, &b[4], &have[4], P, DI_F64, 0, "estimate_history", "q") < 0 ||
+        di_buffer(oo, &b[5], &have[5], 4 * P, DI_F64, 1, "estimate_history", "out") < 0)
+        goto done;
+    const double *T = b[0].buf, *VA = b[1].buf, *Q = b[4].buf;
+    const int64_t *H = b[2].buf, *S = b[3].buf;
+    double *out = b[5].buf;
+    for (Py_ssize_t p = 0; p < P; p++)
+        if (S[p] < 0 || S[p] >= cap || H[S[p]] < 0 || H[S[p]] > K) {
+            PyErr_SetString(PyExc_ValueError, "estimate_history: a slot or its head is outside the buffers");
+            goto done;
+        }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t p = 0; p < P; p++) {
+        const Py_ssize_t s = S[p], h = H[s];
+        estimate_row(T + s * 2 * K + h, VA + (s * 2 * K + h) * V, K, V, Q[p], span_s, out + p, P);
+    }
+    Py_END_ALLOW_THREADS
+    Py_INCREF(Py_None);
+    res = Py_None;
+done:
+    di_release(b, have, 6);
+    return res;
+}
+
 static PyMethodDef methods[] = {
     {"estimate", estimate, METH_VARARGS, "Noise estimates at query times (estimation/noise.py's rule)."},
+    {"estimate_history", estimate_history, METH_VARARGS, "The same, read in place from the live history."},
     {NULL, NULL, 0, NULL},
 };
 

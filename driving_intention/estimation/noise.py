@@ -29,24 +29,24 @@ and they set the margin of the lane assignment (estimation/map_matching.py).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 SPAN_S = 6.0              # s of observations before a step that the estimate reads
-MAX_OBS = 32              # ... at most this many (the newest)
+MAX_OBS = 32              # ... at most this many (the newest: 3.2 s at 10 Hz)
 MIN_OBS = 5               # fewer in the span: no estimate from the track
 DRIFT_LAG_S = 1.0         # s between the positions whose differences show the drift
 DRIFT_TAU_S = 20.0        # s, the correlation time that turns the drift's 1 s rate into its level
 MEAN_ABS = 1.2533141373155003   # sqrt(pi / 2): std / mean |N(0, std)|
 MEDIAN_CHI2_1 = 0.4549364231195725   # median of a chi-square with one degree of freedom
-SQRT_1_5 = 1.224744871391589         # the residual's std over the error's at even spacing
+INV_SQRT_1_5 = 0.816496580927726     # the error's std over the residual's at even spacing
+EVEN_TOL = 1e-6                      # a middle observation this close to halfway counts as evenly spaced
 TIME_EPS = 1e-6
 # the columns of an observation's values that the estimate reads (online/history.py, windows.py)
 X, Y, COS, SIN, SPEED, VAR_X, COV_XY, VAR_Y, VAR_YAW, VAR_SPEED = range(10)
 N_VALUES = 10
-RATE_PER_LEVEL = math.sqrt(2.0 * (1.0 - math.exp(-DRIFT_LAG_S / DRIFT_TAU_S)))
+RATE_PER_LEVEL = 0.3123157873028067       # sqrt(2 (1 - exp(-DRIFT_LAG_S / DRIFT_TAU_S))): the 1 s rate per unit level
 
 try:
     from . import _noise                   # the compiled rule (optional)
@@ -98,9 +98,26 @@ def _second_difference(z: np.ndarray, t: np.ndarray, ok: np.ndarray):
     with np.errstate(invalid="ignore", divide="ignore"):
         span = np.where(use, t[:, 2:] - t[:, :-2], 1.0)
         a = np.where(use, (t[:, 2:] - t[:, 1:-1]) / span, 0.5)
+    even = np.abs(a - 0.5) < EVEN_TOL            # even spacing (to stamp rounding): the constant norm
+    a = np.where(even, 0.5, a)
     b = 1.0 - a
-    r = (z[:, 1:-1] - (a * z[:, :-2] + b * z[:, 2:])) / np.where(a == 0.5, SQRT_1_5, np.sqrt(1.0 + a * a + b * b))
+    r = np.where(even, np.abs(z[:, 1:-1] - (a * z[:, :-2] + b * z[:, 2:])) * INV_SQRT_1_5,
+                 np.abs(z[:, 1:-1] - (a * z[:, :-2] + b * z[:, 2:])) / np.sqrt(1.0 + a * a + b * b))
     return np.where(use, r, 0.0), use
+
+
+def estimate_history(obs_t: np.ndarray, obs_v: np.ndarray, head: np.ndarray, slots: np.ndarray, q: np.ndarray,
+                     K: int) -> Noise | None:
+    """`estimate` of vehicles ``slots`` read in place from the live history's buffers (online/history.py: the K
+    newest observations of slot s at obs_t[s, head[s]:head[s] + K]); None without the compiled kernel."""
+    if _noise is None or MAX_OBS > _noise.MAX_OBS:
+        return None
+    P = slots.size
+    out = np.empty((4, P))
+    _noise.estimate_history(obs_t, obs_v, head, np.ascontiguousarray(slots, dtype=np.int64),
+                            np.ascontiguousarray(q, dtype=np.float64), out, P, obs_t.shape[0], K, obs_v.shape[-1],
+                            float(SPAN_S))
+    return Noise(out[0], out[1], out[2], out[3])
 
 
 def estimate(t: np.ndarray, vals: np.ndarray, q: np.ndarray, span_s: float = SPAN_S) -> Noise:

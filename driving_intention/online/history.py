@@ -219,6 +219,9 @@ class VehicleHistory:
         """Noise estimates of vehicles ``slots`` at times ``q`` (estimation.noise: the observations of the last
         SPAN_S seconds, at most MAX_OBS of them, as the offline windows read them)."""
         q = np.asarray(q, dtype=np.float64)
+        got = noise_estimate.estimate_history(self.obs_t, self.obs_v, self.head, slots, q, self.K)
+        if got is not None:                    # compiled: read in place, no copy of the windows
+            return got
         after = (self.obs_t[slots] > q[:, None] + TIME_EPS).sum(axis=1) if slots.size else np.zeros(0, np.int64)
         ot, ov = self.window(slots, min(self.K, int(after.max(initial=0)) + noise_estimate.MAX_OBS))
         return noise_estimate.estimate(ot, ov, q)
@@ -274,14 +277,16 @@ class VehicleHistory:
         lane = np.where(held, self.clane.reshape(-1)[f], -1)
         return lane, np.where(held & (lane >= 0), rows[:, d1] + rows[:, d2], np.nan)
 
-    def state_at(self, slots: np.ndarray, k: np.ndarray) -> States:
-        """The smoothed states of the ring entries of grid indices k (n,) of vehicles ``slots`` (covered: the
-        ring holds a covered entry there; NaN elsewhere)."""
+    def window_end(self, slots: np.ndarray, k: np.ndarray) -> tuple[States, np.ndarray, np.ndarray]:
+        """(smoothed states, white, drift) of the ring entries of grid indices k (n,) of vehicles ``slots`` -- the
+        windows' newest steps: covered where the ring holds a covered entry there, NaN elsewhere."""
         f = self._ring_places(slots, k)
         held = (self.ck.reshape(-1)[f] == k) & self.ccov.reshape(-1)[f]
-        a = np.where(held[:, None], self.cstate.reshape(-1, 4)[f], np.nan)
+        a = self.cstate.reshape(-1, 4)[f]
+        a[~held] = np.nan
         no = np.zeros(held.size, dtype=bool)
-        return States(a[:, 0], a[:, 1], a[:, 2], a[:, 3], held, no, no)
+        return (States(a[:, 0], a[:, 1], a[:, 2], a[:, 3], held, no, no), self.cwhite.reshape(-1)[f],
+                self.cdrift.reshape(-1)[f])
 
     def noise_at(self, slots: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(white, drift, margin) of the ring entries of grid indices k (n,) of vehicles ``slots``: NaN, NaN, 0

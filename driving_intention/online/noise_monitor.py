@@ -39,8 +39,8 @@ class NoiseMonitor:
     def add(self, t: float, white: np.ndarray, drift: np.ndarray) -> None:
         """The estimates of the vehicles answered at stamp time ``t`` (NaN: none)."""
         white = np.asarray(white, dtype=np.float64)
-        if white.size:
-            self._entries.append((t, white.copy(), np.asarray(drift, dtype=np.float64).copy()))
+        if white.size:                       # (the caller's arrays are its own: kept as they are)
+            self._entries.append((t, white, np.asarray(drift, dtype=np.float64)))
         while self._entries and (self._entries[0][0] <= t - self.window_s or self._entries[0][0] > t + 1e-9):
             self._entries.popleft()
 

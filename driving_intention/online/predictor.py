@@ -61,7 +61,7 @@ from .config import ConfigError, OnlineConfig  # noqa: F401 (re-exported)
 from .history import N_VALUES, UNKNOWN, VehicleHistory
 from .input_monitor import InputMonitor
 from .noise_monitor import NoiseMonitor
-from .validation import MAX_STAMP_S, Batch, StampGate, vehicle_reasons
+from .validation import MAX_STAMP_S, Batch, StampGate, reports_covariance, vehicle_reasons
 
 # status codes (same values as driving_intention_msgs/VehicleIntention)
 STATUS_OK, STATUS_INSUFFICIENT_HISTORY, STATUS_OFF_MAP, STATUS_INVALID_INPUT = 0, 1, 2, 3
@@ -421,7 +421,7 @@ class OnlinePredictor:
         vals = np.full((idx.size, N_VALUES), np.nan)
         vals[:, 0], vals[:, 1], vals[:, 2], vals[:, 3], vals[:, 4] = (b.x[idx], b.y[idx], np.cos(b.heading[idx]),
                                                                       np.sin(b.heading[idx]), b.speed[idx])
-        if b.cov is not None:
+        if reports_covariance(b.cov):
             vals[:, 5:] = b.cov[idx]
         in_order = ~(H.newest[slots] >= stamp - TIME_EPS)
         if in_order.any():
@@ -673,9 +673,9 @@ class OnlinePredictor:
                 prob = prob / prob.sum(axis=1, keepdims=True)
         good = score & np.all(np.isfinite(prob), axis=1)
         self.monitor.add(t, rows_w[good, -1, :])        # the newest rows of the answered vehicles
+        end, white, drift = H.window_end(slots, kk[:, -1])     # the state and the noise at the window end
         if good.any():
-            white, drift, _ = H.noise_at(slots[good], kk[good, -1])
-            self.noise_monitor.add(t, white, drift)
+            self.noise_monitor.add(t, white[good], drift[good])
         status = np.where(cov[:, -1] & ~on_map, STATUS_OFF_MAP,
                           np.where(good, STATUS_OK, STATUS_INSUFFICIENT_HISTORY))
         best = self._intention(slots, prob, good)
@@ -701,9 +701,10 @@ class OnlinePredictor:
         nan = np.full(N, np.nan)
         # the position answered (markers, the start of the predicted paths): the smoothed state at the window end
         # moved on by the smoothing's lag (estimation/state.py: a noisy position's error averaged, no lag)
-        end = H.state_at(slots, kk[:, -1]) if N else None
-        if end is not None:
+        if N:
             end.x, end.y = ahead(end, cfg.smooth_s)
+        else:
+            end = None
         speed = rows_w[:, -1, self._v_col] if self._v_col is not None and N else nan
         return Answer(t, [None] * N, status, reason, np.where(good, best, UNKNOWN), prob, ll,
                       n_exact, n_cov - n_exact, lane_ids, window_end=float(kk[0, -1] * cfg.grid_s) if N else math.nan,

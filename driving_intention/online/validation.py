@@ -115,6 +115,11 @@ def no_covariance(n: int) -> np.ndarray:
     return _NAN_ROWS[:n]
 
 
+def reports_covariance(cov: np.ndarray | None) -> bool:
+    """Whether a Batch.cov may hold a reported variance (False for None and for `no_covariance`'s rows)."""
+    return cov is not None and cov.base is not _NAN_ROWS
+
+
 def _matrix_problems(c: np.ndarray) -> np.ndarray:
     """Per row of c (m, 36), a row-major 6x6 with a nonzero entry: 0 = a covariance matrix, 1 = an entry
     not finite, 2 = not symmetric (|C - C^T| <= 1e-9 max|C| + 1e-12) positive semi-definite (smallest
