@@ -9,14 +9,18 @@
     lane_map_file: "lanes/us101_ngsim_12ft.yaml"
     # [latitude, longitude] of the UTM projection origin of a Lanelet2 lane_map_file (.osm); the map frame is that projection's local metric frame (docs/lanelet2.md); [0.0, 0.0] = not set, which an .osm map refuses; YAML/JSON maps ignore it
     lanelet2_origin: [0.0, 0.0]
-    # tracked_vehicles (TrackedVehicleArray) or odometry (nav_msgs/Odometry)
+    # tracked_vehicles (TrackedVehicleArray), tracked_objects (Autoware's autoware_perception_msgs/TrackedObjects) or odometry (nav_msgs/Odometry)
     input_type: "tracked_vehicles"
-    # topic of TrackedVehicleArray input
+    # topic of the TrackedVehicleArray input (input_type tracked_objects: of the TrackedObjects input)
     input_topic: "tracked_vehicles"
     # topic of Odometry input (one vehicle per message, child_frame_id = id)
     odometry_topic: "v2v/odometry"
     # topic of the VehicleIntentionArray output
     output_topic: "vehicle_intentions"
+    # input_type tracked_objects: topic of the autoware_perception_msgs/PredictedObjects output, one per input message with its header, every input object in order: a predicted vehicle gets a path per intention the lanes allow (confidence = its probability; the first pose the object's at the stamp), every other object one constant-velocity path of confidence 1
+    predicted_objects_topic: "predicted_objects"
+    # input_type tracked_objects: the objects predicted, by their most probable classification, as comma-separated ObjectClassification label names (unknown, car, truck, bus, trailer, motorcycle, bicycle, pedestrian, animal, hazard, over_drivable, under_drivable)
+    vehicle_labels: "car,truck,bus,trailer,motorcycle"
     # latched std_msgs/String with a lane map (YAML/JSON); a new map replaces the current one and restarts all windows; empty = no subscription
     lane_map_topic: "lane_map"
     # topic of the MarkerArray for RViz

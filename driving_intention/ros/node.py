@@ -1,5 +1,9 @@
 """The ROS 2 node ``predictor``: tracked vehicles in, lane-change intentions out.
 
+Autoware mode (``input_type: tracked_objects``, ros/autoware_mode.py): Autoware's TrackedObjects in,
+its vehicles predicted, and beside the VehicleIntentionArray an autoware_perception_msgs/PredictedObjects
+with every input object (``predicted_objects_topic``).
+
 A thin shell around online.OnlinePredictor: it reads its parameters (ros/parameters.py,
 config/predictor.yaml), loads the model and lane map, subscribes to the input topic, and for every
 input message runs one prediction cycle and publishes one VehicleIntentionArray with the input's
@@ -49,7 +53,7 @@ from ..models import ModelError, load_model
 from ..models.input_ranges import data_names
 from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlinePredictor
 from ..paths import default_model_path, resolve
-from . import affinity, cdr, convert
+from . import affinity, autoware_cdr, autoware_mode, cdr, convert
 from .cdr_answer import encode_answer
 from .parameters import (INPUT_TYPES, PARAMETERS, READ_ONLY, RENAMED, StartupError, _typed, check,  # noqa: F401
                          qos, typed_parameters)
@@ -65,6 +69,9 @@ class PredictorShell:
     sub = None
     map_sub = None
     pub = None
+    objects_pub = None
+    objects = None                 # Autoware mode: autoware_mode.ObjectShell
+    _aw = None                     # Autoware mode: the message classes (autoware_msgs.require())
     marker_pub = None
     diag_pub = None
     type_timer = None
@@ -162,6 +169,7 @@ class PredictorShell:
         publishers. StartupError says what is wrong (nothing is left half made)."""
         p = self.params = typed_parameters({k: self.get_parameter(k).value for k in PARAMETERS})
         cfg = check(p)
+        aw = autoware_mode.classes() if p["input_type"] == "tracked_objects" else None
         model_path = resolve(p["model_file"]) if p["model_file"] else default_model_path()
         try:
             model = load_model(model_path)
@@ -194,18 +202,25 @@ class PredictorShell:
             self.diag_pub = self._make("diagnostics_topic", self._new_publisher, DiagnosticArray,
                                        p["diagnostics_topic"], 10)
             made.append(self.diag_pub)
+            self.objects_pub = None
+            if aw is not None:
+                self.objects_pub = self._make("predicted_objects_topic", self._new_publisher, aw.PredictedObjects,
+                                              p["predicted_objects_topic"], out_qos)
+                made.append(self.objects_pub)
             self.marker_pub = None
             if p["publish_markers"]:
                 self.marker_pub = self._make("markers_topic", self._new_publisher, MarkerArray, p["markers_topic"], 5)
         except StartupError:
             for pub in made:
                 self._drop_publisher(pub)
-            self.pub = self.diag_pub = None
+            self.pub = self.diag_pub = self.objects_pub = None
             raise
         self.model, self.lane_map, self.predictor = model, lane_map, predictor
+        self._aw = aw
+        self.objects = autoware_mode.ObjectShell(p["vehicle_labels"]) if aw is not None else None
         self.model_id = model.model_id()
         self.expected_type = INPUT_TYPES[p["input_type"]]
-        self.input_topic = p["input_topic"] if p["input_type"] == "tracked_vehicles" else p["odometry_topic"]
+        self.input_topic = p["odometry_topic"] if p["input_type"] == "odometry" else p["input_topic"]
         self._next_cycle = -math.inf          # Odometry input: stamp time of the next cycle
         self._odom_header: Header | None = None
         self._cycle_ms = deque(maxlen=2000)
@@ -234,6 +249,9 @@ class PredictorShell:
         if p["input_type"] == "tracked_vehicles":
             self.sub = self._make("input_topic", self.create_subscription, TrackedVehicleArray, self.input_topic,
                                   self._on_array, in_qos, raw=True)
+        elif p["input_type"] == "tracked_objects":
+            self.sub = self._make("input_topic", self.create_subscription, self._aw.TrackedObjects, self.input_topic,
+                                  self._on_objects, in_qos, raw=True)
         else:
             self.sub = self._make("odometry_topic", self.create_subscription, Odometry, self.input_topic,
                                   self._on_odometry, in_qos)
@@ -265,7 +283,9 @@ class PredictorShell:
         self.get_logger().info(
             f"predictor ready: model {self.model_id} ({self.model.kind}, {self.model.feature_set}), lane map "
             f"{self.lane_map.name!r} ({len(self.lane_map.lanes)} lanes, frame {self.lane_map.frame_id!r}); "
-            f"input {p['input_type']} on {self.sub.topic_name} ({p['input_qos']}), output on {self.pub.topic_name}")
+            f"input {p['input_type']} on {self.sub.topic_name} ({p['input_qos']}), output on {self.pub.topic_name}"
+            + (f" and {self.objects_pub.topic_name} (PredictedObjects, vehicles: {p['vehicle_labels']})"
+               if self.objects_pub is not None else ""))
 
     def _deactivate(self) -> None:
         """No more input taken (subscriptions and timer gone); the predictor and its windows are kept."""
@@ -280,11 +300,12 @@ class PredictorShell:
     def _cleanup(self) -> None:
         """Back to before configure: publishers dropped, model, lane map and windows released."""
         self._deactivate()
-        for pub in (self.pub, self.diag_pub, self.marker_pub):
+        for pub in (self.pub, self.diag_pub, self.marker_pub, self.objects_pub):
             if pub is not None:
                 self._drop_publisher(pub)
-        self.pub = self.diag_pub = self.marker_pub = None
+        self.pub = self.diag_pub = self.marker_pub = self.objects_pub = None
         self.predictor = None
+        self.objects = None
 
     # ------------------------------------------------------------------ input
     def _on_lane_map(self, msg: String) -> None:
@@ -331,6 +352,31 @@ class PredictorShell:
             self._count_once("unreadable message", f"unreadable message ({type(exc).__name__}: {exc})")
             return
         self._cycle(msg.header, stamp, frame, batch, t0, problem)
+
+    def _on_objects(self, msg) -> None:
+        """One Autoware TrackedObjects (raw bytes; ros/autoware_mode.py): its vehicles through the cycle, every
+        object answered in the PredictedObjects."""
+        t0 = time.perf_counter()
+        try:
+            dec = autoware_mode.read_tracked_objects(msg, self._aw.TrackedObjects)
+            obj = self.objects.take(dec, self.params["stale_s"])
+        except Exception as exc:  # noqa: BLE001 - a message we cannot read must not kill the node
+            self._count_once("unreadable message", f"unreadable message ({type(exc).__name__}: {exc})")
+            return
+        for cause, n in obj.problems.items():
+            self.predictor.rejections[cause] += n
+            self._log_once(cause, f"{n} object(s): {cause} (not predicted; answered with a constant-velocity path)")
+        header = Header(stamp=Time(sec=dec.sec, nanosec=dec.nanosec), frame_id=dec.frame_id)
+        self._cycle(header, dec.stamp, dec.frame_id, obj.batch, t0, convert.stamp_problem(header.stamp), obj)
+
+    def _publish_objects(self, obj, ans) -> None:
+        """The PredictedObjects of one TrackedObjects (its header, every object in order); ``ans`` None:
+        constant-velocity paths only."""
+        p = self.params
+        dec = obj.dec
+        paths = autoware_mode.object_paths(obj, ans, p["path_horizon_s"], p["path_step_s"])
+        self.objects_pub.publish(autoware_cdr.encode_predicted_objects(dec.sec, dec.nanosec, dec.frame_id, dec,
+                                                                       paths))
 
     def _on_odometry(self, msg: Odometry) -> None:
         """One vehicle's Odometry: taken in whenever it arrives (any order, any phase); the predictor
@@ -390,18 +436,29 @@ class PredictorShell:
         self._publish(ans, batch, header, t, t0)
 
     # ------------------------------------------------------------------ the cycle
-    def _cycle(self, in_header: Header, stamp: float, frame: str, batch: Batch, t0: float, problem: str = "") -> None:
+    def _cycle(self, in_header: Header, stamp: float, frame: str, batch: Batch, t0: float, problem: str = "",
+               objects=None) -> None:
+        """One message's cycle and its answer; ``objects`` (Autoware mode: autoware_mode.ObjectInput) also gets
+        its PredictedObjects, before the VehicleIntentionArray (the cycle time covers both)."""
         p = self.params
-        published = False
+        published = objects_done = False
         try:
             ans = self._refused(stamp, frame, batch, problem)
             if ans is None:
                 ans = self.predictor.update(stamp, batch)
                 self._log_answer(ans)
             header = Header(stamp=in_header.stamp, frame_id=p["frame_id"] or frame)
+            if objects is not None:
+                self._publish_objects(objects, ans)
+                objects_done = True
             published = self._publish(ans, batch, header, stamp, t0)
         except Exception as exc:  # noqa: BLE001 - log, count, answer, restart the windows, keep running
             self._internal_error(exc, in_header, stamp, frame, batch, answered=published)
+            if objects is not None and not objects_done:
+                try:                   # every object still comes back (constant-velocity paths)
+                    self._publish_objects(objects, None)
+                except Exception:  # noqa: BLE001 - nothing more can be done for this message
+                    pass
 
     def _refused(self, stamp: float, frame: str, batch: Batch, problem: str):
         """The answer to a message refused as a whole (a bad header stamp, another frame), counted and

@@ -17,7 +17,11 @@ from .affinity import AffinityError, check_cores
 
 EXECUTORS = ("single_threaded", "events")
 INPUT_TYPES = {"tracked_vehicles": "driving_intention_msgs/msg/TrackedVehicleArray",
+               "tracked_objects": "autoware_perception_msgs/msg/TrackedObjects",
                "odometry": "nav_msgs/msg/Odometry"}
+# autoware_perception_msgs/ObjectClassification's labels (its .msg constants), by the names vehicle_labels takes
+OBJECT_LABELS = {"unknown": 0, "car": 1, "truck": 2, "bus": 3, "trailer": 4, "motorcycle": 5, "bicycle": 6,
+                 "pedestrian": 7, "animal": 8, "hazard": 9, "over_drivable": 10, "under_drivable": 11}
 
 # name: (default, description)
 PARAMETERS = {
@@ -27,10 +31,21 @@ PARAMETERS = {
                                     "(.osm); the map frame is that projection's local metric frame "
                                     "(docs/lanelet2.md); [0.0, 0.0] = not set, which an .osm map refuses; YAML/JSON "
                                     "maps ignore it"),
-    "input_type": ("tracked_vehicles", "tracked_vehicles (TrackedVehicleArray) or odometry (nav_msgs/Odometry)"),
-    "input_topic": ("tracked_vehicles", "topic of TrackedVehicleArray input"),
+    "input_type": ("tracked_vehicles", "tracked_vehicles (TrackedVehicleArray), tracked_objects (Autoware's "
+                                       "autoware_perception_msgs/TrackedObjects) or odometry (nav_msgs/Odometry)"),
+    "input_topic": ("tracked_vehicles", "topic of the TrackedVehicleArray input (input_type tracked_objects: of the "
+                                        "TrackedObjects input)"),
     "odometry_topic": ("v2v/odometry", "topic of Odometry input (one vehicle per message, child_frame_id = id)"),
     "output_topic": ("vehicle_intentions", "topic of the VehicleIntentionArray output"),
+    "predicted_objects_topic": ("predicted_objects", "input_type tracked_objects: topic of the "
+                                "autoware_perception_msgs/PredictedObjects output, one per input message with its "
+                                "header, every input object in order: a predicted vehicle gets a path per intention "
+                                "the lanes allow (confidence = its probability; the first pose the object's at the "
+                                "stamp), every other object one constant-velocity path of confidence 1"),
+    "vehicle_labels": ("car,truck,bus,trailer,motorcycle", "input_type tracked_objects: the objects predicted, by "
+                       "their most probable classification, as comma-separated ObjectClassification label names "
+                       "(unknown, car, truck, bus, trailer, motorcycle, bicycle, pedestrian, animal, hazard, "
+                       "over_drivable, under_drivable)"),
     "lane_map_topic": ("lane_map", "latched std_msgs/String with a lane map (YAML/JSON); a new map replaces the "
                                    "current one and restarts all windows; empty = no subscription"),
     "markers_topic": ("vehicle_intentions/markers", "topic of the MarkerArray for RViz"),
@@ -130,6 +145,7 @@ def _typed(name: str, value, default):
 # fixed once the node is configured: what it loads, what it connects to, the shape of its windows
 READ_ONLY = frozenset({
     "model_file", "lane_map_file", "lanelet2_origin", "vehicle_partition", "executor", "cpu_affinity", "input_type", "input_topic", "odometry_topic", "output_topic",
+    "predicted_objects_topic", "vehicle_labels",
     "lane_map_topic", "markers_topic", "diagnostics_topic", "input_qos", "input_qos_depth", "frame_id", "step_s",
     "window_steps", "smooth_s", "grid_s"})
 LIVE = tuple(k for k in PARAMETERS if k not in READ_ONLY)
@@ -149,7 +165,8 @@ def check(p: dict) -> OnlineConfig:
     """Check parameter values (already typed) that do not need the model or the lane map; returns the
     OnlineConfig they make (still to be validated against the model by OnlinePredictor). StartupError
     says which parameter is wrong and why."""
-    for k in ("input_type", "input_topic", "odometry_topic", "output_topic", "frame_id", "input_qos"):
+    for k in ("input_type", "input_topic", "odometry_topic", "output_topic", "predicted_objects_topic", "frame_id",
+              "input_qos"):
         if not isinstance(p[k], str) or (p[k] == "" and k != "frame_id"):
             raise StartupError(f"parameter {k} must be a non-empty string, got {p[k]!r}")
     if p["executor"] not in EXECUTORS:
@@ -160,6 +177,10 @@ def check(p: dict) -> OnlineConfig:
         raise StartupError(f"parameter cpu_affinity: {exc}") from None
     if p["input_type"] not in INPUT_TYPES:
         raise StartupError(f"parameter input_type must be one of {sorted(INPUT_TYPES)}, got {p['input_type']!r}")
+    vehicle_label_values(p["vehicle_labels"])
+    if p["input_type"] == "tracked_objects" and partition(p["vehicle_partition"]) != (0, 1):
+        raise StartupError(f"parameter vehicle_partition {p['vehicle_partition']!r}: input_type tracked_objects "
+                           f"answers every object of a message in one PredictedObjects, so it needs \"0/1\"")
     lp = p["log_prior"]
     if not isinstance(lp, (list, tuple)) or len(lp) != 3:
         raise StartupError(f"parameter log_prior must be a list of 3 numbers, got {lp!r}")
@@ -202,6 +223,21 @@ def lanelet2_origin(p: dict) -> tuple[float, float] | None:
     if not -180.0 <= lon <= 180.0:
         raise StartupError(f"parameter lanelet2_origin: the longitude must be in [-180, 180], got {lon!r}")
     return None if (lat, lon) == (0.0, 0.0) else (lat, lon)
+
+
+def vehicle_label_values(text: str) -> tuple:
+    """The vehicle_labels parameter (comma-separated ObjectClassification label names, any case) as the sorted
+    label values; StartupError naming an unknown name, or for an empty list."""
+    names = [v.strip().lower() for v in str(text).split(",")]
+    names = [v for v in names if v]
+    if not names:
+        raise StartupError(f"parameter vehicle_labels must name at least one label of {list(OBJECT_LABELS)}, "
+                           f"got {text!r}")
+    unknown = [v for v in names if v not in OBJECT_LABELS]
+    if unknown:
+        raise StartupError(f"parameter vehicle_labels: unknown label name(s) {unknown}; the names are "
+                           f"{', '.join(OBJECT_LABELS)}")
+    return tuple(sorted({OBJECT_LABELS[v] for v in names}))
 
 
 def partition(text: str) -> tuple:
