@@ -315,7 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .default_model import CORPUS_DIR
     td.add_argument("--corpus", type=Path, default=CORPUS_DIR, help=f"simulated corpus folder (cache; default {CORPUS_DIR})")
     td.add_argument("--out", type=Path, default=None, help="model file (default: config/models/default.npz)")
-    td.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting of config/train/default.yaml")
+    td.add_argument("--config", type=Path, default=None,
+                    help="training settings (default config/train/default.yaml; config/train/v2x.yaml: the V2X model)")
+    td.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting of the --config")
     td.add_argument("--jobs", type=int, default=2, help="processes for the corpus and the HMMs")
     td.set_defaults(func=_delegate("driving_intention.default_model", "cmd_train_default"))
 

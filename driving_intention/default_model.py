@@ -21,9 +21,11 @@ CONFIG = "train/default.yaml"
 
 
 def train_default(data_root: Path, extra: list[Path] | None = None, corpus_dir: Path = CORPUS_DIR,
-                  jobs: int = 2, progress: bool = True, settings_overrides: list[str] | None = None):
+                  jobs: int = 2, progress: bool = True, settings_overrides: list[str] | None = None,
+                  config: Path | None = None):
     """(model, timings [s]) of the default recipe; the shared sets that are present under ``data_root``
-    and ``extra`` real folders, the corpus built (or found cached) in ``corpus_dir``."""
+    and ``extra`` real folders, the corpus built (or found cached) in ``corpus_dir``; the settings of
+    ``config`` (default config/train/default.yaml; config/train/v2x.yaml gives the V2X model)."""
     from .cli import CliError, _settings, load_samples, training_set
     from .corpus import build_corpus
     from .models.train import train
@@ -35,7 +37,7 @@ def train_default(data_root: Path, extra: list[Path] | None = None, corpus_dir: 
     t0 = time.time()
     build_corpus(corpus_dir, jobs=jobs, progress=progress, **CORPUS)
     t1 = time.time()
-    s = _settings(config_file(CONFIG), list(settings_overrides or []) + [f"n_jobs={int(jobs)}"])
+    s = _settings(Path(config) if config else config_file(CONFIG), list(settings_overrides or []) + [f"n_jobs={int(jobs)}"])
     samples, desc, ac = load_samples(real + [Path(corpus_dir)], s.feature_set, s.region_params(), s.smooth_s,
                                      after_change=True, max_windows=MAX_SIM_WINDOWS, progress=progress,
                                      noise_levels=s.error_models(), noise_seed=s.noise_seed)
@@ -53,7 +55,7 @@ def cmd_train_default(a) -> int:
 
     out = a.out or default_model_path()
     model, t = train_default(a.data_root, a.data, a.corpus, a.jobs, progress=sys.stderr.isatty(),
-                             settings_overrides=a.set)
+                             settings_overrides=a.set, config=a.config)
     model.meta["command"] = " ".join(["driving-intention"] + sys.argv[1:])
     save_model(model, out)
     fit = model.meta.get("decision_fit", {})

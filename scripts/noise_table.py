@@ -1,11 +1,16 @@
 #!/usr/bin/env python3
-"""The noisy-positions study's table and plot from `driving-intention feeds` runs (JSON), through the live node.
+"""The noisy-positions study's table and plot from `driving-intention feeds` runs (JSON, through the live node)
+or `driving-intention cv --noise` runs (JSON, offline through the same cycle's code).
 
-    .venv/bin/python scripts/noise_table.py --run LABEL=FEEDS.json [--run ...] --out-dir docs/noise
+    .venv/bin/python scripts/noise_table.py --run LABEL=REPORT.json [--run ...] --out-dir docs/noise [--name NAME]
+    .venv/bin/python scripts/noise_table.py --paths LABEL=PATHS.json [--paths ...] --out-dir docs/noise --name paths
 
 For every run (a data set and a model configuration) and feed variant: macro-F1 per prediction time (mean of
 the folds), the samples scored / all, and the largest shortfall against the run's clean (``exact``) feed at
-h <= 1.5 s. Writes ``table.md`` (one row per run and feed) and ``macro_f1_vs_error.png`` (macro-F1 at h = 0.5
+h <= 1.5 s. With ``--paths`` (`driving-intention paths [--noise LEVEL]` reports): per run the final displacement error of
+the most probable intention's path and of constant velocity at 1 / 2 / 3 s (all windows, lane-change windows)
+and the time to lane change's mean absolute error per h, into ``NAME.md`` (no plot).
+Writes ``NAME.md`` (default ``table``; one row per run and feed) and ``NAME.png`` (macro-F1 at h = 0.5
 and 1.0 s against the error level, white and drifting, one panel per run, the clean feed as a line).
 """
 from __future__ import annotations
@@ -13,6 +18,21 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+
+
+def as_feeds(rep: dict) -> dict:
+    """A cv report (``tests`` per --noise level) in the shape of a feeds report: its clean figures as ``exact``."""
+    if "feeds" in rep:
+        return rep
+
+    def one(r: dict, error: dict | None) -> dict:
+        n = sum(r["n"][c][0] for c in ("left", "right", "keep"))     # the windows scored at h = 0
+        return {"macro_f1": r["macro_f1"], "feed": {"error": error}, "samples_scored": n,
+                "samples": n + int(r.get("n_unanswered") or 0)}
+    feeds = {"exact": one(rep, None)}
+    for name, r in (rep.get("tests") or {}).items():
+        feeds[name] = one(r, r.get("noise"))
+    return {"horizons_s": rep["horizons_s"], "feeds": feeds}
 
 
 def _f1(feed: dict) -> list:
@@ -65,7 +85,7 @@ def plot(runs: list[tuple[str, dict]], path: Path) -> None:
                             label=f"{kind}, h = {h:g} s")
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("position error std [m]")
-        ax.set_ylabel("macro-F1 (5-fold CV through the node)")
+        ax.set_ylabel("macro-F1 (5-fold CV)")
         ax.set_ylim(0.3, 1.0)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
@@ -74,15 +94,51 @@ def plot(runs: list[tuple[str, dict]], path: Path) -> None:
     plt.close(fig)
 
 
+def path_rows(label: str, rep: dict) -> list[str]:
+    p = rep["paths"]
+    cells = []
+    for part in ("all", "lane_change"):
+        for kind in ("most_probable", "constant_velocity"):
+            cells.append(" / ".join(f"{v:.2f}" for v in p[part][kind]["mean_m"]))
+    tt = rep["time_to_lane_change"]["model"]["mae_s"]
+    hs = rep["time_to_lane_change"]["horizons_s"]
+    ttlc = " / ".join(f"{v:.2f}" for v, h in zip(tt, hs) if 0.5 <= h <= 2.0 + 1e-9)
+    return [f"| {label} | " + " | ".join(cells) + f" | {ttlc} |"]
+
+
+def paths_table(runs: list[tuple[str, dict]]) -> list[str]:
+    head = ("| run | FDE all windows, ours, 1 / 2 / 3 s [m] | constant velocity | FDE lane-change windows, ours | "
+            "constant velocity | time to lane change MAE, h = 0.5 / 1 / 1.5 / 2 s [s] |")
+    lines = [head, "|---|---|---|---|---|---|"]
+    for label, rep in runs:
+        lines += path_rows(label, rep)
+    return lines
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--run", action="append", required=True, metavar="LABEL=FEEDS.json")
+    ap.add_argument("--run", action="append", default=[], metavar="LABEL=REPORT.json")
+    ap.add_argument("--paths", action="append", default=[], metavar="LABEL=PATHS.json")
     ap.add_argument("--out-dir", type=Path, required=True)
+    ap.add_argument("--name", default="table", help="file names NAME.md and NAME.png (default table)")
     a = ap.parse_args()
+    if a.paths:
+        runs = []
+        for item in a.paths:
+            label, _, path = item.partition("=")
+            runs.append((label, json.loads(Path(path).read_text())))
+        lines = paths_table(runs)
+        a.out_dir.mkdir(parents=True, exist_ok=True)
+        (a.out_dir / f"{a.name}.md").write_text("\n".join(lines) + "\n")
+        print("\n".join(lines))
+        print(f"wrote {a.out_dir / (a.name + '.md')}")
+        return 0
+    if not a.run:
+        ap.error("give --run or --paths")
     runs = []
     for item in a.run:
         label, _, path = item.partition("=")
-        runs.append((label, json.loads(Path(path).read_text())))
+        runs.append((label, as_feeds(json.loads(Path(path).read_text()))))
     hs = runs[0][1]["horizons_s"]
     head = ("| run | feed | samples scored / all | " + " | ".join(f"h={h:g}" for h in hs)
             + " | largest shortfall vs clean, h <= 1.5 s |")
@@ -90,10 +146,10 @@ def main() -> int:
     for label, rep in runs:
         lines += rows(label, rep)
     a.out_dir.mkdir(parents=True, exist_ok=True)
-    (a.out_dir / "table.md").write_text("\n".join(lines) + "\n")
-    plot(runs, a.out_dir / "macro_f1_vs_error.png")
+    (a.out_dir / f"{a.name}.md").write_text("\n".join(lines) + "\n")
+    plot(runs, a.out_dir / f"{a.name}.png")
     print("\n".join(lines))
-    print(f"wrote {a.out_dir / 'table.md'} and {a.out_dir / 'macro_f1_vs_error.png'}")
+    print(f"wrote {a.out_dir / (a.name + '.md')} and {a.out_dir / (a.name + '.png')}")
     return 0
 
 

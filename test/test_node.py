@@ -314,3 +314,50 @@ def test_diagnostics_and_a_warning_when_the_input_leaves_the_training_ranges(ros
             assert share_v == 0.0 and float(last["inputs_outside_training_share"]) < 0.2 and level == 0
             assert "training range" not in node.log()
         c.close()
+
+
+@pytest.mark.parametrize("model_file,drift_m,warn", [("models/default.npz", 0.0, False),
+                                                     ("models/default.npz", 2.0, True),
+                                                     ("models/v2x.npz", 1.0, False)])
+def test_diagnostics_report_the_feeds_position_error_against_the_models_training(ros, model_file, drift_m, warn):
+    """The messages report a drifting position error in their pose covariance (a GNSS-based V2X feed): the
+    diagnostics give the feed's white / drifting error and the model's trained 99th percentiles; 2 m of drift is
+    beyond anything the default saw (one warning, which names the V2X model), 1 m is within the V2X model's."""
+    from driving_intention.ros.convert import make_tracked_array
+    t = topics()
+    rng = np.random.default_rng(5)
+    vehicles = {f"v{i}": (0, 14, 25.0 * i, 2 + i % 3, 14.0) for i in range(8)}
+    offset = {vid: rng.normal(0.0, drift_m, 2) for vid in vehicles}      # drifting error: slow, here constant
+    with Predictor({**t, "input_qos": "reliable", "model_file": model_file, "diagnostics_period_s": 1.0}) as node:
+        node.wait_ready()
+        c = Client(t)
+        c.wait_matched()
+        stamps = np.round(np.arange(0, 14.01, 0.1), 1)
+        for s in stamps:
+            ids, x, y, h, v, ln, wd = arrays_for(vehicles, s)
+            dx = np.array([offset[i][0] for i in ids])
+            dy = np.array([offset[i][1] for i in ids])
+            msg = make_tracked_array(BASE + s, "map", ids, x + dx, y + dy, h, v, ln, wd)
+            for tv in msg.vehicles:
+                cov = [0.0] * 36
+                cov[0] = cov[7] = drift_m ** 2
+                cov[35] = np.radians(1.0) ** 2
+                tv.pose.covariance = cov
+            c.publish(msg, spin=0.004)
+        assert len(c.wait_answers(len(stamps))) == len(stamps), node.log()[-2000:]
+        c.spin(1.0)
+        last = dict((kv.key, kv.value) for kv in c.diags[-1].status[0].values)
+        assert float(last["position_error_drift_m"]) == pytest.approx(drift_m, abs=0.05)
+        assert float(last["position_error_white_m"]) < 0.05
+        from driving_intention.models import load_model
+        from driving_intention.paths import resolve
+        recorded = load_model(resolve(model_file)).meta["noise"]
+        assert float(last["position_error_drift_trained_m"]) == pytest.approx(recorded["drift"][1], abs=1e-3)
+        assert float(last["position_error_white_trained_m"]) == pytest.approx(recorded["white"][1], abs=1e-3)
+        share = float(last["position_error_drift_beyond_training_share"])
+        lines = [ln for ln in node.log().splitlines() if "noisier than anything the model" in ln]
+        if warn:
+            assert share == 1.0 and len(lines) == 1 and "models/v2x.npz" in lines[0] and "WARN" in lines[0]
+        else:
+            assert share == 0.0 and not lines
+        c.close()

@@ -593,10 +593,11 @@ NOISE_PCT = (1.0, 99.0)
 
 
 def noise_record(samples: SampleSet, s: TrainSettings) -> dict:
-    """``meta["noise"]``: the error levels trained on (``levels``, ErrorModel fields; the clean data always) and
+    """``meta["noise"]``: the error levels trained on (``levels``, ErrorModel fields; ``clean``: the clean data too) and
     the estimated white / drifting position error of the training windows at their last step (estimation/noise.py):
     their NOISE_PCT percentiles, ``white`` and ``drift`` [m]."""
-    out = {"levels": [m.to_dict() for m in s.error_models()], "pct": list(NOISE_PCT), "white": None, "drift": None,
+    out = {"levels": [m.to_dict() for m in s.error_models()], "clean": bool(s.clean_windows), "pct": list(NOISE_PCT),
+           "white": None, "drift": None,
            "windows": len(samples)}
     if samples.noise is not None:
         for j, name in enumerate(("white", "drift")):

@@ -1,0 +1,37 @@
+# The tracker model (config/models/tracker.npz; make tracker-model = driving-intention train-default --config
+# config/train/tracker.yaml): the bundled default's recipe, trained on the clean windows and on each of them
+# re-observed with a white position error of 0.1 / 0.3 / 0.5 m (heading error 0.5-1.5 deg), as a lidar /
+# camera tracker measures positions. For a tracker's feed: model_file models/tracker.npz. See docs/noise/.
+name: tracker
+kind: continuous
+feature_set: target.v2          # v, theta, d1, d2 + lateral speed vlat
+columns: [theta, d1, d2, vlat]  # the HMMs model the lateral motion only
+states: 2
+mixtures: 1
+bands: [[0.0], [0.5], [1.0], [1.5], [2.0], [2.5], [3.0]]
+min_band_windows: 12            # small data: neighbouring bands share one HMM
+keep_max: 2500
+n_iter: 20
+tol: 0.001
+var_floor: 0.01
+decision: logistic
+suffix_steps: [9, 3, 1]         # evidence of the whole window, its last 1.5 s and its last step
+decision_C: auto                # chosen by grouped inner cross-validation
+decision_context: [v]           # the decision also reads the speed at every step: the level of v is
+                                # most of what is known 2-3 s ahead on NGSIM, but it is road-specific
+decision_context_range: [0, 0.995]  # ... so it reads v only from the slowest real training speed up to
+                                # their 99.5th percentile; a window with a speed outside (another road's
+                                # traffic) is decided by the fallback on the HMM evidence alone (README)
+decision_context_real: true     # the v-reading part learns from real windows only, the fallback from all
+sim_hmm_share: 0                # the HMMs learn from real windows only (simulated: the fallback's)
+decision_mlp: 3                 # + three small MLPs on the same features, averaged with the regression
+decision_mlp_hidden: 64
+decision_mlp_alpha: 0.1
+lc_weight: 1.0
+topology_mask: true
+after_change_keep: true         # the windows just after a lane change are trained as keep: without them
+                                # the models call a change back right after a change (README)
+priors: empirical
+seed: 0
+noise_levels: [white0.1, white0.3, white0.5]   # every window once more re-observed at each level
+                                # (estimation/error_model.py), beside the clean windows
