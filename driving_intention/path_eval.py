@@ -192,8 +192,14 @@ def cmd_paths(a) -> int:
     s = _settings(a.config, a.set)
     t0 = time.time()
     noise = _noise_arg(a)
-    samples, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True,
-                                     observe=noise, noise_levels=s.error_models(), noise_seed=s.noise_seed)
+    # training windows as cv takes them (the data as loaded + the setting's noise copies); with --noise the
+    # same windows observed through the error are what the fold models answer (labels from the clean data)
+    train_smp, desc, ac = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True,
+                                       noise_levels=s.error_models(), noise_seed=s.noise_seed)
+    samples = train_smp
+    if noise is not None:
+        samples, _, _ = load_samples(a.data, s.feature_set, s.region_params(), s.smooth_s, after_change=True,
+                                     observe=noise, progress=False)
     scenes = [sc for d in a.data for sc in load_folder(d, progress=False).scenes]
     observed = None
     if noise is not None and not noise.clean:
@@ -207,13 +213,15 @@ def cmd_paths(a) -> int:
         print(f"out-of-fold probabilities from {a.oof}")
     else:
         fold = np.array([fold_of(g, a.folds) for g in samples.group])
+        train_fold = np.array([fold_of(g, a.folds) for g in train_smp.group])
         prob = np.full((len(samples), 3), np.nan)
         ttlc = np.full(len(samples), np.nan)
         for k in bar(range(a.folds), desc="paths cv", unit="fold", leave=False):
-            test = (fold == k) & samples.evaluated
+            # scored: the fold's windows that have an answer (an observed window off the map at a step has none)
+            test = (fold == k) & samples.evaluated & np.isfinite(samples.X.reshape(len(samples), -1)).all(axis=1)
             if not test.any():
                 continue
-            model = train(training_set(samples.subset(fold != k), s, ac), s)
+            model = train(training_set(train_smp.subset(train_fold != k), s, ac), s)
             held = samples.subset(test)
             res = Scorer(model).score(held.X, has_left=held.has_left, has_right=held.has_right)
             prob[test], ttlc[test] = res.prob, res.ttlc
@@ -223,9 +231,11 @@ def cmd_paths(a) -> int:
     ps = PathSettings(horizon_s=max(FDE_AT_S), step_s=0.5,
                       **{k: (v == "true" if v in ("true", "false") else float(v))
                          for k, v in (x.split("=", 1) for x in (a.path_set or []))})
-    ev = samples.evaluated
+    answered = np.isfinite(prob).all(axis=1)
+    ev = samples.evaluated & answered
     held = samples.subset(ev)
     rep = {"data": desc, "settings": s.to_dict(), "folds": a.folds, "noise": noise.to_dict() if noise else None,
+           "n_unanswered": int((samples.evaluated & ~answered).sum()),
            "paths": evaluate(scenes, held, prob[ev], ttlc[ev], ps, observed),
            "time_to_lane_change": ttlc_report(held, prob[ev], ttlc[ev]), "seconds": round(time.time() - t0, 1)}
     print(format_paths(rep["paths"]))

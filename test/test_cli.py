@@ -86,3 +86,22 @@ def test_noise_levels_train_and_cv_noise_score_the_same_windows_through_an_error
     assert cv["macro_f1"]["mean"][0] != t["macro_f1"]["mean"][0]
     bad = run("cv", "--data", slice_dir, "--json", cvj, "--noise", "bogus", check=False)
     assert bad.returncode == 2 and "unknown error level" in bad.stderr
+
+
+def test_paths_noise_trains_on_the_clean_windows_and_scores_the_observed_ones(slice_dir, tmp_path):
+    """paths --noise: the fold models learn from the windows as cv trains on them and answer the same windows
+    observed through the error; windows without an answer (off the map at a step) are counted, not scored."""
+    out = {}
+    for name, extra in (("clean", []), ("drift", ["--noise", "drift1.5"])):
+        j = tmp_path / f"{name}.json"
+        run("paths", "--data", slice_dir, "--config", "config/train/default.yaml", "--set", "keep_max=300",
+            "--set", "n_iter=3", "--set", "decision_mlp=0", "--set", "decision_C=1.0", "--set", "bands=[[0.0,0.5,1.0,1.5,2.0,2.5,3.0]]",
+            "--folds", "2", "--json", j,
+            *extra)
+        out[name] = json.loads(j.read_text())
+    assert out["clean"]["noise"] is None and out["drift"]["noise"]["drift_m"] == 1.5
+    assert out["clean"]["n_unanswered"] == 0
+    fde = [out[k]["paths"]["all"]["constant_velocity"]["mean_m"][0] for k in ("clean", "drift")]
+    assert fde[1] > fde[0]          # the paths start from positions 1.5 m off: their errors grow
+    n = [out[k]["paths"]["all"]["most_probable"]["n"][0] + out[k]["n_unanswered"] for k in ("clean", "drift")]
+    assert n[0] >= n[1] > 0
