@@ -140,3 +140,25 @@ def test_noise_monitor_warns_when_the_feed_is_noisier_than_the_training():
     unknown = NoiseMonitor(None)
     unknown.add(1.0, np.ones(100), np.ones(100))
     assert not unknown.active and unknown.alert() is None
+
+
+def test_a_reported_drift_is_held_against_the_levels_trained_with_a_reported_covariance():
+    """Real clean tracks read as drifting up to a metre from the track alone (the CSV set's 99th percentile), so
+    a reported drift is compared with the drift levels the model was trained on with a reported covariance:
+    none (a clean-trained model): above 0.3 m is beyond; V2X levels up to 1.5 m: above 1.25 x 1.5 + 0.05 m."""
+    clean = NoiseMonitor({"levels": [], "white": [0.0, 0.01], "drift": [0.0, 1.2]}, min_answers=10)
+    for t in np.arange(0, 3, 0.1):
+        clean.add(t, np.full(10, 0.01), np.full(10, 1.0), np.ones(10, dtype=bool))
+    assert clean.summary()["drift_beyond_training"] == 1.0 and "v2x.npz" in clean.alert()
+    clean.reset()
+    for t in np.arange(0, 3, 0.1):                   # the same drift read from the tracks: within the training's
+        clean.add(t, np.full(10, 0.01), np.full(10, 1.0), np.zeros(10, dtype=bool))
+    assert clean.summary()["drift_beyond_training"] == 0.0 and clean.alert() is None
+    v2x = NoiseMonitor({"levels": [LEVELS["drift0.5"].to_dict(), LEVELS["drift1.5"].to_dict()],
+                        "white": [0.0, 0.1], "drift": [0.3, 1.5]}, min_answers=10)
+    for t in np.arange(0, 3, 0.1):
+        v2x.add(t, np.full(10, 0.01), np.full(10, 1.2), np.ones(10, dtype=bool))
+    assert v2x.alert() is None
+    for t in np.arange(3, 20, 0.1):
+        v2x.add(t, np.full(10, 0.01), np.full(10, 2.5), np.ones(10, dtype=bool))
+    assert v2x.summary()["drift_beyond_training"] == 1.0 and v2x.alert()

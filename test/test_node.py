@@ -317,12 +317,14 @@ def test_diagnostics_and_a_warning_when_the_input_leaves_the_training_ranges(ros
 
 
 @pytest.mark.parametrize("model_file,drift_m,warn", [("models/default.npz", 0.0, False),
-                                                     ("models/default.npz", 2.0, True),
-                                                     ("models/v2x.npz", 1.0, False)])
+                                                     ("models/default.npz", 1.0, True),
+                                                     ("models/v2x.npz", 1.0, False),
+                                                     ("models/v2x.npz", 2.5, True)])
 def test_diagnostics_report_the_feeds_position_error_against_the_models_training(ros, model_file, drift_m, warn):
     """The messages report a drifting position error in their pose covariance (a GNSS-based V2X feed): the
-    diagnostics give the feed's white / drifting error and the model's trained 99th percentiles; 2 m of drift is
-    beyond anything the default saw (one warning, which names the V2X model), 1 m is within the V2X model's."""
+    diagnostics give the feed's white / drifting error and the model's trained 99th percentiles; a reported metre
+    of drift is beyond anything the default saw (one warning, which names the V2X model), within the V2X model's
+    levels (up to 1.5 m), and 2.5 m beyond those too."""
     from driving_intention.ros.convert import make_tracked_array
     t = topics()
     rng = np.random.default_rng(5)

@@ -17,6 +17,7 @@ import numpy as np
 
 MARGIN = 0.25        # an estimate counts as beyond the training when above (1 + MARGIN) x its 99th percentile + 0.05 m
 FLOOR_M = 0.05
+REPORTED_DRIFT_M = 0.3   # a model trained without reported covariances: a reported drift above this is beyond it
 
 
 class NoiseMonitor:
@@ -27,20 +28,28 @@ class NoiseMonitor:
         hi = {k: (meta.get(k) or [None, None])[1] for k in ("white", "drift")}
         self.trained = {k: (None if v is None else float(v)) for k, v in hi.items()}
         self.limit = {k: (None if v is None else (1.0 + MARGIN) * v + FLOOR_M) for k, v in self.trained.items()}
+        # a drift the messages report (their covariance) is held against the levels trained with a reported
+        # covariance, not against the track-only estimates of the training windows: those read real tracks'
+        # own unexplained lateral motion as drift (the CSV set's clean tracks up to 1.2 m at their 99th
+        # percentile), which would hide a GNSS feed's reported metre of drift from a model that never saw one
+        rep = [float(lv.get("drift_m") or 0.0) for lv in self.levels if lv.get("covariance", True)]
+        self.reported_limit = (1.0 + MARGIN) * max(rep) + FLOOR_M if rep else REPORTED_DRIFT_M
         self.window_s = float(window_s)
         self.warn_share = float(warn_share)
         self.min_answers = int(min_answers)
-        self._entries: deque = deque()       # (t, white (n,), drift (n,))
+        self._entries: deque = deque()       # (t, white (n,), drift (n,), reported (n,) bool)
 
     @property
     def active(self) -> bool:
         return self.trained["white"] is not None and self.trained["drift"] is not None
 
-    def add(self, t: float, white: np.ndarray, drift: np.ndarray) -> None:
-        """The estimates of the vehicles answered at stamp time ``t`` (NaN: none)."""
+    def add(self, t: float, white: np.ndarray, drift: np.ndarray, reported: np.ndarray | None = None) -> None:
+        """The estimates of the vehicles answered at stamp time ``t`` (NaN: none); ``reported``: whose messages
+        report a covariance (their drift is the reported error less the white one; None: none do)."""
         white = np.asarray(white, dtype=np.float64)
         if white.size:                       # (the caller's arrays are its own: kept as they are)
-            self._entries.append((t, white, np.asarray(drift, dtype=np.float64)))
+            rep = np.zeros(white.size, dtype=bool) if reported is None else np.asarray(reported, dtype=bool)
+            self._entries.append((t, white, np.asarray(drift, dtype=np.float64), rep))
         while self._entries and (self._entries[0][0] <= t - self.window_s or self._entries[0][0] > t + 1e-9):
             self._entries.popleft()
 
@@ -53,13 +62,19 @@ class NoiseMonitor:
         out = {"answers": 0}
         if not self._entries:
             return out
+        rep = np.concatenate([e[3] for e in self._entries])
         for j, name in ((1, "white"), (2, "drift")):
             v = np.concatenate([e[j] for e in self._entries])
-            v = v[np.isfinite(v)]
-            out["answers"] = max(out["answers"], int(v.size))
-            out[f"{name}_median"] = float(np.median(v)) if v.size else None
+            ok = np.isfinite(v)
+            out["answers"] = max(out["answers"], int(ok.sum()))
+            out[f"{name}_median"] = float(np.median(v[ok])) if ok.any() else None
             lim = self.limit[name]
-            out[f"{name}_beyond_training"] = float(np.mean(v > lim)) if (v.size and lim is not None) else None
+            if not ok.any() or lim is None:
+                out[f"{name}_beyond_training"] = None
+                continue
+            if name == "drift":                  # a reported drift against the reported levels (see __init__)
+                lim = np.where(rep, self.reported_limit, lim)[ok]
+            out[f"{name}_beyond_training"] = float(np.mean(v[ok] > lim))
         return out
 
     def alert(self) -> str | None:

@@ -49,6 +49,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..estimation import map_matching
+from ..estimation.noise import VAR_X, VAR_Y
 from ..estimation.state import ahead
 from ..features import RegionParams, Snapshot, columns, compute_rows
 from ..lanes import LaneMap
@@ -675,7 +676,9 @@ class OnlinePredictor:
         self.monitor.add(t, rows_w[good, -1, :])        # the newest rows of the answered vehicles
         end, white, drift = H.window_end(slots, kk[:, -1])     # the state and the noise at the window end
         if good.any():
-            self.noise_monitor.add(t, white[good], drift[good])
+            newest = H.newest_values(slots[good])
+            self.noise_monitor.add(t, white[good], drift[good],
+                                   np.isfinite(newest[:, VAR_X]) & np.isfinite(newest[:, VAR_Y]))
         status = np.where(cov[:, -1] & ~on_map, STATUS_OFF_MAP,
                           np.where(good, STATUS_OK, STATUS_INSUFFICIENT_HISTORY))
         best = self._intention(slots, prob, good)
