@@ -272,7 +272,7 @@ def test_replay_of_a_re_timed_bag_scores_the_original_samples(scenes, tmp_path):
     write_bag(scenes, b10, feed=Feed(rate=10.0))
     res = replay_bag(b10, model_path, domain_id=dom)
     f = res.facts
-    assert f["samples_source"].startswith("ground truth") and f["feed"]["rate_hz"] == 10.0
+    assert f["samples_source"] == "ground_truth" and f["feed"]["rate_hz"] == 10.0
     assert_same_labels(res.samples, original)
     assert f["samples_without_answer"] == 0 and f["samples_scored"] == len(original) and res.ok
     np.testing.assert_allclose(res.prob, prob, rtol=0, atol=1e-5)
@@ -321,13 +321,14 @@ def test_replay_of_an_odometry_feed_bag_and_of_a_foreign_one(scenes, tmp_path):
     assert f["samples_answered"] + f["samples_without_answer"] == f["samples"]
     assert f["wall_time_s"] < 60 and f["odometry_slice_waits"] > 0
     assert f["ok_share_after_warmup"] >= 0.95 and f["samples_scored"] >= 0.95 * f["samples"], f
-    # someone else's tracker, no ground truth: answer statistics, no accuracy (CLI, lane map given)
+    # someone else's tracker, no ground truth: labelled from its tracks and scored (CLI, lane map given)
     foreign = tmp_path / "foreign"
     write_odometry_bag(foreign)
     out = tmp_path / "r.json"
     r = run_cli("replay", foreign, "--json", out, "--lane-map", NGSIM_MAP, "--domain-id", dom)
-    assert "answer statistics only" in r.stdout and "OK after the 4 s warm-up" in r.stdout
+    assert "labelled_from_tracks" in r.stdout and "OK after the 4 s warm-up" in r.stdout
     rep = json.loads(out.read_text())
-    assert rep["horizons_s"] == [] and rep["replay"]["samples"] == 0
+    assert rep["replay"]["samples_source"] == "labelled_from_tracks" and rep["replay"]["samples"] > 0
+    assert rep["horizons_s"] and rep["n_samples"] == rep["replay"]["samples_scored"] > 0
     assert rep["replay"]["answers_received"] > 0 and rep["replay"]["ok_share_after_warmup"] > 0.5
     assert rep["replay"]["vehicle_answers_after_warmup"] > 0

@@ -22,6 +22,23 @@ Two kinds of bags are read:
   or ``TrackedVehicleArray`` messages. Their lane map comes from ``lane_map`` messages in the bag,
   or has to be given (``lane_map=``, the ``--lane-map`` option of ``driving-intention bag``). All
   of a foreign bag is one scene named after the bag folder.
+* **Autoware bags**: ``autoware_perception_msgs/msg/TrackedObjects`` (Autoware's tracker output, e.g.
+  ``/perception/object_recognition/tracking/objects``; what ``driving-intention bag --autoware`` writes).
+  The objects whose most probable classification is a vehicle (`VEHICLE_LABELS`: car, truck, bus,
+  trailer, motorcycle -- the node's default ``vehicle_labels``) become tracks, per uuid (id = the uuid's
+  32-character hex, as the node names them); position from the pose; heading from its yaw where
+  ``orientation_availability`` is AVAILABLE, else from the track's own displacement; speed +-|twist|
+  (the twist is in the object's frame; the sign of its x); length / width from the shape (BOUNDING_BOX:
+  dimensions x / y, CYLINDER: x / x, POLYGON: the footprint's extent where a dimension is 0). Objects of
+  other classes, with an all-zero uuid or a non-finite pose / size are not tracks; they are counted in
+  `BagContents.skipped_objects` (``frame_sizes`` counts every vehicle object: the node answers each).
+  The lane map comes from ``lane_map`` String messages, else from the ``autoware_map_msgs/msg/
+  LaneletMapBin`` on a ``.../vector_map`` topic (decoded by driving_intention/maps/autoware.py), else
+  ``lane_map=``. Each lane-map segment is one scene, as for the other foreign bags.
+
+`labelling_scenes` gives a foreign bag's scenes as the label code (samples.py) takes them: tracks whose
+feed rate is not the 10 Hz of the training data are resampled onto the absolute 0.1 s grid first
+(replay labels any bag with it).
 
 Times are handled as integer nanoseconds (`stamp_ns`), so large absolute stamps (1.1e9 s) lose no
 precision on the way through a bag.
@@ -47,13 +64,25 @@ from pathlib import Path
 import numpy as np
 
 from ..lanes import LaneMap, LaneMapError
-from ..tracks import Scene, Track, TrackError
+from ..tracks import Scene, Track, TrackError, heading_from_displacement
 from . import DatasetError
 
 log = logging.getLogger(__name__)
 
 TRACKED_TYPE = "driving_intention_msgs/msg/TrackedVehicleArray"
 ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
+TRACKED_OBJECTS_TYPE = "autoware_perception_msgs/msg/TrackedObjects"
+LANELET_MAP_TYPE = "autoware_map_msgs/msg/LaneletMapBin"
+TRACKED_OBJECTS_TOPIC = "/perception/object_recognition/tracking/objects"    # Autoware's tracker output
+VECTOR_MAP_TOPIC = "/map/vector_map"                                         # Autoware's map loader
+INPUT_TYPES = (TRACKED_TYPE, ODOMETRY_TYPE, TRACKED_OBJECTS_TYPE)
+# autoware_perception_msgs/ObjectClassification labels taken as vehicles (car, truck, bus, trailer, motorcycle:
+# the node's default vehicle_labels)
+VEHICLE_LABELS = (1, 2, 3, 4, 5)
+AVAILABLE = 2                  # TrackedObjectKinematics.orientation_availability
+BOUNDING_BOX, CYLINDER, POLYGON = 0, 1, 2
+LABEL_RATE_HZ = 10.0           # the rate the label code's data has (training data, smoothing sub-times)
+RATE_TOL = 0.05                # a bag whose median spacing differs more than this (relative) is resampled
 STRING_TYPE = "std_msgs/msg/String"
 INPUT_TOPIC = "/tracked_vehicles"
 ODOMETRY_TOPIC = "/v2v/odometry"      # Odometry bags of `driving-intention bag --input-type odometry`
@@ -144,6 +173,8 @@ class BagContents:
     frame_sizes: dict = field(default_factory=dict)   # stamp_ns -> vehicles (TrackedVehicleArray input)
     duplicates: int = 0            # observations dropped as repeats of (vehicle, stamp)
     errors: list = field(default_factory=list)        # problems skipped over (strict=False)
+    skipped_objects: dict = field(default_factory=dict)   # TrackedObjects: objects that are no track, by cause
+    map_source: str = ""           # where the lane maps came from (lane_map messages, a vector_map, given)
 
     @property
     def foreign(self) -> bool:
@@ -252,13 +283,15 @@ def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, pro
     if topic is None and gt is not None:
         topic = gt.get("input_topic")
     if topic is not None:
-        in_conns = [c for c in by_topic.get(topic, []) if c.msgtype in (TRACKED_TYPE, ODOMETRY_TYPE)]
+        in_conns = [c for c in by_topic.get(topic, []) if c.msgtype in INPUT_TYPES]
         if not in_conns:
             have = ", ".join(f"{t} ({cs[0].msgtype})" for t, cs in sorted(by_topic.items())) or "nothing"
-            raise BagError(f"{folder}: no TrackedVehicleArray or Odometry messages on {topic}; the bag has {have}")
+            raise BagError(f"{folder}: no TrackedVehicleArray, Odometry or TrackedObjects messages on {topic}; "
+                           f"the bag has {have}")
     else:
         tracked = [c for c in conns if c.msgtype == TRACKED_TYPE]
         odom = [c for c in conns if c.msgtype == ODOMETRY_TYPE]
+        objects = [c for c in conns if c.msgtype == TRACKED_OBJECTS_TYPE]
         if tracked:
             topics = sorted({c.topic for c in tracked})
             if len(topics) > 1:
@@ -269,15 +302,29 @@ def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, pro
             in_conns = tracked
         elif odom:
             in_conns = odom        # every Odometry topic: one vehicle per message, ids from child_frame_id
+        elif objects:
+            topics = sorted({c.topic for c in objects})
+            if len(topics) > 1:
+                if TRACKED_OBJECTS_TOPIC not in topics:
+                    raise BagError(f"{folder}: TrackedObjects on several topics {topics}; say which one")
+                objects = [c for c in objects if c.topic == TRACKED_OBJECTS_TOPIC]
+            in_conns = objects
         else:
             have = ", ".join(f"{t} ({cs[0].msgtype})" for t, cs in sorted(by_topic.items())) or "nothing"
-            raise BagError(f"{folder}: no {TRACKED_TYPE} or {ODOMETRY_TYPE} messages; the bag has {have}")
+            raise BagError(f"{folder}: no {TRACKED_TYPE}, {ODOMETRY_TYPE} or {TRACKED_OBJECTS_TYPE} messages; the "
+                           f"bag has {have}")
     input_type = in_conns[0].msgtype
     input_topic = in_conns[0].topic if len({c.topic for c in in_conns}) == 1 else \
         ",".join(sorted({c.topic for c in in_conns}))
     map_topic = (gt or {}).get("lane_map_topic", LANE_MAP_TOPIC)
     map_conns = [c for c in conns if c.msgtype == STRING_TYPE and
                  (c.topic == map_topic or (gt is None and c.topic.rstrip("/").endswith("lane_map")))]
+    map_source = "given" if lane_map is not None else ("lane_map" if map_conns else "")
+    if not map_conns and gt is None:          # an Autoware recording: its Lanelet2 map
+        map_conns = vector_map_connections(conns)
+        if map_conns and lane_map is None:
+            map_source = "vector_map"
+    skipped: dict = {}
 
     segments = [BagSegment(0, lane_map, lane_map.digest() if lane_map else "")]
     frame_sizes: dict[int, int] = {}
@@ -303,8 +350,12 @@ def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, pro
                     new_map, new_id = lane_map, lane_map.digest()
                 else:
                     try:
-                        text = reader.deserialize(raw, STRING_TYPE).data
-                        new_map = parse_lane_map(text, f"{folder}: lane map on {conn.topic}")
+                        if conn.msgtype == LANELET_MAP_TYPE:
+                            new_map = lanelet_map_bin_to_lane_map(reader.deserialize(raw, LANELET_MAP_TYPE).data,
+                                                                  f"{folder}: {conn.topic}")
+                        else:
+                            text = reader.deserialize(raw, STRING_TYPE).data
+                            new_map = parse_lane_map(text, f"{folder}: lane map on {conn.topic}")
                         new_id = new_map.digest()
                     except (BagError, AnyReaderError, ValueError) as exc:
                         problem(f"lane map message on {conn.topic} at {log_ns} ns unusable ({exc}); the scenes "
@@ -326,7 +377,17 @@ def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, pro
             ns = int(st.sec) * NS + int(st.nanosec)
             if ns == 0:
                 ns = int(log_ns)       # an unset header stamp: the recording time is the best we have
-            if conn.msgtype == TRACKED_TYPE:
+            if conn.msgtype == TRACKED_OBJECTS_TYPE:
+                frames += 1
+                seg.frames += 1
+                seg.first_ns = ns if seg.first_ns is None else min(seg.first_ns, ns)
+                seg.last_ns = ns if seg.last_ns is None else max(seg.last_ns, ns)
+                n_vehicles, rows = tracked_object_rows(msg, skipped)
+                frame_sizes[ns] = frame_sizes.get(ns, 0) + n_vehicles
+                for vid, row in rows:
+                    seg.obs.setdefault(vid, []).append((ns,) + row)
+                    n_obs += 1
+            elif conn.msgtype == TRACKED_TYPE:
                 frames += 1
                 seg.frames += 1
                 seg.first_ns = ns if seg.first_ns is None else min(seg.first_ns, ns)
@@ -369,7 +430,8 @@ def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, pro
     for s in segments:
         if s.lane_map is None and not str(s.lane_map_id).startswith("unusable@"):
             raise BagError(f"{folder}: no lane map for the observations on {input_topic} (the bag has no "
-                           f"{LANE_MAP_TOPIC} message before them): give one with --lane-map FILE")
+                           f"{LANE_MAP_TOPIC} or {VECTOR_MAP_TOPIC} message before them): give one with "
+                           "--lane-map FILE")
     if gt is not None:
         scenes, d = _scenes_from_ground_truth(gt, segments, folder, problem)
     else:
@@ -381,7 +443,7 @@ def _read(reader, folder: Path, lane_map: LaneMap | None, topic: str | None, pro
         first = f"; first: {problem.errors[0]}" if problem.errors else ""
         raise BagError(f"{folder}: no readable scene ({len(problem.errors)} problem(s){first})")
     return BagContents(folder, scenes, gt, segments, input_topic, input_type, _storage(folder), frames, n_obs,
-                       frame_sizes, dup, list(problem.errors))
+                       frame_sizes, dup, list(problem.errors), skipped, map_source)
 
 
 def _group_odometry(seg: BagSegment, obs: list, problem=None) -> tuple[int, int, int]:
@@ -451,7 +513,11 @@ def _track(vid: str, rows: list, offset_ns: int, method: str, dt: float | None, 
         if r[0] != keep[-1][0]:
             keep.append(r)
     dup = len(rows) - len(keep)
-    a = np.array([r[1:] for r in keep], dtype=np.float64).reshape(-1, 6)
+    a = np.array([r[1:7] for r in keep], dtype=np.float64).reshape(-1, 6)
+    no_heading = np.array([len(r) > 7 and r[7] for r in keep], dtype=bool)   # TrackedObjects: no orientation
+    if no_heading.any():       # the heading of the track's own motion there (tracks.heading_from_displacement)
+        tt = np.array([r[0] for r in keep], dtype=np.float64) / NS
+        a[no_heading, 2] = heading_from_displacement(tt - tt[0], a[:, 0], a[:, 1])[no_heading]
     bad = ~np.isfinite(a[:, [0, 1, 2, 4, 5]]).all(axis=1) | np.isinf(a[:, 3])    # speed NaN = no twist
     if bad.any():       # name the place (Track would only say that there is a non-finite value)
         k = int(np.argmax(bad))
@@ -573,6 +639,146 @@ def _scenes_of_foreign_bag(segments: list[BagSegment], folder: Path, input_type:
 
 def _natural(s: str):
     return (0, int(s), "") if s.isdigit() else (1, 0, s)
+
+
+# ---------------------------------------------------------------------- Autoware bags
+def vector_map_connections(conns) -> list:
+    """The LaneletMapBin connections of a bag (a topic ending in ``vector_map``)."""
+    return [c for c in conns if c.msgtype == LANELET_MAP_TYPE and c.topic.rstrip("/").endswith("vector_map")]
+
+
+def lanelet_map_bin_to_lane_map(data, source: str) -> LaneMap:
+    """A LaneletMapBin's ``data`` as a LaneMap (driving_intention/maps/autoware.py); BagError when it cannot be
+    read (or the reader is not available)."""
+    try:
+        from ..maps.autoware import read_lanelet_map_bin
+    except ImportError as exc:
+        raise BagError(f"{source}: cannot read a LaneletMapBin here ({exc}); give the lane map with --lane-map "
+                       "FILE") from None
+    try:
+        return read_lanelet_map_bin(bytes(np.asarray(data, dtype=np.uint8)), name=source)
+    except (LaneMapError, ValueError, RuntimeError) as exc:
+        raise BagError(f"{source}: the LaneletMapBin is no usable lane map ({exc}); give one with --lane-map FILE") \
+            from None
+
+
+def _classification_label(classes) -> int:
+    """The label of the highest probability (the first of equals; NaN counts lowest); -1 without any."""
+    best, label = -math.inf, -1
+    for c in classes:
+        p = float(c.probability)
+        p = -math.inf if math.isnan(p) else p
+        if label < 0 or p > best:
+            best, label = p, int(c.label)
+    return label
+
+
+def _object_size(shape) -> tuple[float, float]:
+    """(length, width) of an autoware_perception_msgs/Shape, as the node reads it (ros/autoware_cdr.py)."""
+    d = shape.dimensions
+    length, width = float(d.x), float(d.y)
+    if shape.type == CYLINDER:
+        width = float(d.x)
+    elif shape.type == POLYGON and shape.footprint.points and (length == 0 or width == 0):
+        xs = [float(p.x) for p in shape.footprint.points]
+        ys = [float(p.y) for p in shape.footprint.points]
+        if length == 0:
+            length = float(np.float32(max(xs)) - np.float32(min(xs)))
+        if width == 0:
+            width = float(np.float32(max(ys)) - np.float32(min(ys)))
+    return length, width
+
+
+def tracked_object_rows(msg, skipped: dict | None = None) -> tuple[int, list]:
+    """(the number of vehicle objects, [(id, (x, y, heading, speed, length, width, heading_unknown))]) of one
+    TrackedObjects message (module docstring); ``skipped`` counts the objects that are no track by cause."""
+    n_vehicles = 0
+    rows = []
+
+    def skip(cause):
+        if skipped is not None:
+            skipped[cause] = skipped.get(cause, 0) + 1
+
+    for o in msg.objects:
+        label = _classification_label(o.classification)
+        if label not in VEHICLE_LABELS:
+            skip("not a vehicle")
+            continue
+        n_vehicles += 1
+        uid = bytes(np.asarray(o.object_id.uuid, dtype=np.uint8))
+        if not any(uid):
+            skip("all-zero uuid")
+            continue
+        k = o.kinematics
+        p = k.pose_with_covariance.pose
+        q = p.orientation
+        tw = k.twist_with_covariance.twist.linear
+        speed = math.hypot(tw.x, tw.y) * (-1.0 if tw.x < 0 else 1.0)
+        length, width = _object_size(o.shape)
+        avail = int(k.orientation_availability) == AVAILABLE
+        with np.errstate(all="ignore"):
+            yaw = yaw_of(q.x, q.y, q.z, q.w) if avail else 0.0
+        vals = (float(p.position.x), float(p.position.y), yaw, speed, length, width)
+        if not all(math.isfinite(v) for v in vals) or length <= 0 or width <= 0:
+            skip("non-finite pose, twist or size")
+            continue
+        if not avail:
+            speed = abs(speed)                   # no orientation: the object moves along its motion
+            vals = vals[:3] + (speed,) + vals[4:]
+        rows.append((uid.hex(), vals + (not avail,)))
+    return n_vehicles, rows
+
+
+def _median_spacing_s(scene: Scene) -> float | None:
+    d = [np.diff(tr.t) for tr in scene.tracks if len(tr) > 1]
+    d = np.concatenate(d) if d else np.zeros(0)
+    return float(np.median(d)) if d.size else None
+
+
+def resample_track(tr: Track, rate_hz: float = LABEL_RATE_HZ, max_gap_s: float | None = None) -> Track | None:
+    """The track at the absolute multiples of 1 / rate_hz inside its span, linearly interpolated (positions,
+    speed; heading on the circle; resample.states_at without smoothing), never across a gap of more than
+    ``max_gap_s`` (windows.MAX_GAP_S); None when no such time is covered."""
+    from ..resample import states_at, track_windows, window_len
+    from ..windows import MAX_GAP_S, TIME_TOL, track_values
+
+    gap = MAX_GAP_S if max_gap_s is None else max_gap_s
+    step = 1.0 / rate_hz
+    # the grid times of the span and those within TIME_TOL outside it (the label grid's own tolerance:
+    # windows.scene_series takes a step that close to a track as covered)
+    k0 = int(math.ceil((tr.t_start - TIME_TOL) / step))
+    k1 = int(math.floor((tr.t_end + TIME_TOL) / step))
+    if k1 < k0:
+        return None
+    q = np.arange(k0, k1 + 1, dtype=np.float64) * step
+    dts = np.diff(tr.t)
+    k = min(window_len(0.0, gap, float(dts.min()) if dts.size else step), len(tr))
+    tw, vw = track_windows(tr.t, track_values(tr), q, k)
+    st = states_at(tw, vw, q, 0.0, gap, TIME_TOL)
+    m = st.covered & np.isfinite(st.x) & np.isfinite(st.y) & np.isfinite(st.heading) & np.isfinite(st.speed)
+    if not m.any():
+        return None
+    return Track(tr.vehicle_id, q[m], st.x[m], st.y[m], st.heading[m], st.speed[m], tr.length, tr.width)
+
+
+def labelling_scenes(contents: BagContents, rate_hz: float = LABEL_RATE_HZ) -> tuple[list[Scene], dict]:
+    """A foreign bag's scenes for the label code: a scene whose median observation spacing differs from
+    1 / rate_hz by more than RATE_TOL (relative) has its tracks resampled to rate_hz (`resample_track`);
+    others are used as read. Returns the scenes and what was done (per scene: its rate, resampled or not)."""
+    out, info = [], []
+    for sc in contents.scenes:
+        dt = _median_spacing_s(sc)
+        rate = None if not dt else 1.0 / dt
+        resample = dt is not None and abs(dt * rate_hz - 1.0) > RATE_TOL
+        if resample:
+            tracks = [t for t in (resample_track(tr, rate_hz) for tr in sc.tracks) if t is not None]
+            sc = Scene(scene_id=sc.scene_id, tracks=tracks, lane_map=sc.lane_map, group=sc.group, source=sc.source,
+                       dt=1.0 / rate_hz, meta={**sc.meta, "resampled_to_hz": rate_hz,
+                                               "bag_rate_hz": round(rate, 3) if rate else None})
+        out.append(sc)
+        info.append({"scene": sc.scene_id, "tracks": len(sc.tracks), "bag_rate_hz": round(rate, 3) if rate else None,
+                     "resampled_to_hz": rate_hz if resample else None})
+    return out, {"rate_hz": rate_hz, "scenes": info}
 
 
 def ground_truth_samples(gt: dict | None, key: str = "samples"):

@@ -287,7 +287,7 @@ def object_paths(obj: ObjectInput, ans, horizon_s: float, step_s: float) -> Obje
             ok = np.flatnonzero((ans.status == STATUS_OK) & (ps.count > 0) & np.isfinite(ans.x) &
                                 np.isfinite(ans.y) & np.isfinite(ans.heading))
     m = ok.size
-    every = m == n                                              # the usual message: every object a predicted vehicle
+    every = m == n > 0                                          # the usual message: every object a predicted vehicle
     # one constant-velocity path each, at t = 0, step, ..., K step: (n, 1, K + 1, 7)
     cv = None if every else constant_velocity_paths(obj.kin, (K + 0.5) * step, step)
     if not m:

@@ -4,7 +4,7 @@
                           [--rate HZ] [--jitter-ms J] [--drop P] [--latency-jitter-ms L] [--seed S]
                           [--input-type tracked_vehicles|odometry]
                           [--white-m W] [--drift-m D] [--drift-tau-s TAU] [--heading-deg H] [--speed-mps V]
-                          [--no-covariance]
+                          [--no-covariance] [--autoware]
 
 No rclpy here: conversion works without a ROS runtime. The bag holds
 
@@ -68,6 +68,28 @@ generators of their own, see below; the same seed gives the same bag):
   [35] = yaw variance; TwistWithCovariance.covariance[0] = speed variance; all else 0) unless
   ``--no-covariance`` (all zero, as many trackers and V2X units send them).
 
+Autoware bags (``--autoware``, `write_bag(autoware=True)`): the input messages are Autoware's tracker
+output instead, as an Autoware system would record it, WITHOUT our ground truth (replay labels such a
+bag from its tracks, like any recorded drive: ``samples_source`` "labelled_from_tracks"):
+
+* `TRACKED_OBJECTS_TOPIC` (``/perception/object_recognition/tracking/objects``): one
+  ``autoware_perception_msgs/msg/TrackedObjects`` per time step (the same steps, fillers and feed options
+  as the arrays above; not with ``--input-type odometry``); per vehicle one TrackedObject: object_id.uuid
+  = the first 16 bytes of md5("driving_intention/<scene id>/<vehicle id>") (deterministic, unique per
+  scene; ``object_ids.json`` next to the bag maps them back), existence_probability 1, one
+  classification of probability 1 -- CAR, or TRUCK for a length of `TRUCK_LENGTH_M` or more -- the pose
+  with covariance (position, yaw quaternion; the covariances as above), the twist in the object's frame
+  (linear.x = speed, all else 0) with its covariance, a zero acceleration, orientation_availability
+  AVAILABLE, is_stationary false, shape BOUNDING_BOX with dimensions (length, width, `HEIGHT_M`);
+* ``/lane_map`` as above (the lane map JSON our node reads), and, when autoware_map_msgs' .msg files and
+  the lanelet2 package are there, the same map as Autoware's map loader publishes it: an
+  ``autoware_map_msgs/msg/LaneletMapBin`` on `VECTOR_MAP_TOPIC` (``/map/vector_map``, latched; data = the
+  bytes ``lanelet2.io.write`` writes for the map lanelet2_export.py builds from the lane map; what that
+  map cannot express -- neighbours whose facing bounds do not coincide -- is listed in the README);
+* the Autoware message types come from the .msg files of autoware_perception_msgs / autoware_map_msgs
+  (`autoware_msg_dir`: AUTOWARE_MSGS_DIR, ../shared/vendor/autoware_msgs, or the ones an install put in
+  share/), parsed by rosbags' typesys; nothing of them is copied into this package.
+
 A re-timed bag's ground truth adds ``feed`` (the settings) and ``samples``: the EVALUATION.md samples
 of the ORIGINAL scenes (scene, group, vehicle, window end t_end and in bag stamps, label, h, lane,
 has_left / has_right), identical for every feed of the same data, which replay.py scores, and
@@ -104,6 +126,18 @@ ABSOLUTE_TIME_S = 1e5         # scenes starting later than this are taken to be 
 GRID_NS = 500_000_000         # offsets are multiples of the 0.5 s window step
 LANE_MAP_DIR = "lane_maps"
 GROUND_TRUTH_FILE = "ground_truth.json"
+OBJECT_IDS_FILE = "object_ids.json"          # Autoware bags: uuid -> scene, vehicle
+TRACKED_OBJECTS_TOPIC = "/perception/object_recognition/tracking/objects"
+TRACKED_OBJECTS_TYPE = "autoware_perception_msgs/msg/TrackedObjects"
+VECTOR_MAP_TOPIC = "/map/vector_map"
+LANELET_MAP_TYPE = "autoware_map_msgs/msg/LaneletMapBin"
+AUTOWARE_PACKAGES = {"autoware_perception_msgs": ("ObjectClassification", "Shape", "TrackedObjectKinematics",
+                                                  "TrackedObject", "TrackedObjects"),
+                     "autoware_map_msgs": ("LaneletMapBin",)}
+CAR, TRUCK = 1, 2                             # autoware_perception_msgs/ObjectClassification
+TRUCK_LENGTH_M = 6.0                          # vehicles this long or longer are classified TRUCK
+HEIGHT_M = {CAR: 1.5, TRUCK: 3.0}             # shape.dimensions.z
+AVAILABLE = 2                                 # TrackedObjectKinematics.orientation_availability
 
 
 class BagWriteError(ValueError):
@@ -219,6 +253,51 @@ def typestore():
     return ts
 
 
+def autoware_msg_dir(package: str) -> Path | None:
+    """Where the .msg files of an Autoware message package are: $AUTOWARE_MSGS_DIR/<package>/msg, the vendored
+    ../shared/vendor/autoware_msgs/<package>/msg, or an install's share/<package>/msg; None when nowhere."""
+    import os
+    roots = [Path(os.environ["AUTOWARE_MSGS_DIR"])] if os.environ.get("AUTOWARE_MSGS_DIR") else []
+    roots.append(REPO.parent / "shared" / "vendor" / "autoware_msgs")
+    for d in [r / package / "msg" for r in roots] + [Path(sys.prefix) / "share" / package / "msg"]:
+        if d.is_dir() and any(d.glob("*.msg")):
+            return d
+    return None
+
+
+@lru_cache(maxsize=1)
+def autoware_typestore():
+    """(type store with driving_intention_msgs and Autoware's TrackedObjects (+ LaneletMapBin when its .msg is
+    found), whether LaneletMapBin is registered). BagWriteError without autoware_perception_msgs' .msg files."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for f in sorted(msg_dir().glob("*.msg")):
+        types.update(get_types_from_msg(f.read_text(), f"{MSG_PACKAGE}/msg/{f.stem}"))
+    have_map = False
+    for package, names in AUTOWARE_PACKAGES.items():
+        d = autoware_msg_dir(package)
+        if d is None or not all((d / f"{n}.msg").is_file() for n in names):
+            if package == "autoware_perception_msgs":
+                raise BagWriteError("--autoware needs the .msg files of autoware_perception_msgs: set "
+                                    "AUTOWARE_MSGS_DIR to a checkout of autowarefoundation/autoware_msgs (or put it "
+                                    "in ../shared/vendor/autoware_msgs)")
+            continue
+        for n in names:
+            types.update(get_types_from_msg((d / f"{n}.msg").read_text(), f"{package}/msg/{n}"))
+        have_map = have_map or package == "autoware_map_msgs"
+    ts.register(types)
+    return ts, have_map
+
+
+def object_uuid(scene_id: str, vehicle_id: str) -> bytes:
+    """The 16-byte uuid of a vehicle of a scene in an Autoware bag (deterministic; never all zero)."""
+    import hashlib
+    d = hashlib.md5(f"driving_intention/{scene_id}/{vehicle_id}".encode()).digest()
+    return d if any(d) else b"\x01" + d[1:]
+
+
 def qos(latched: bool, depth: int = 1):
     """A rosbag2 offered-QoS record: reliable, transient_local (latched) or volatile, keep_last."""
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -285,8 +364,8 @@ def plan_segments(scenes: list[Scene], merge: bool | None = None, base_s: float 
 class _Encoder:
     """TrackedVehicleArray / String CDR bytes with the rosbags type store."""
 
-    def __init__(self):
-        self.ts = typestore()
+    def __init__(self, ts=None):
+        self.ts = ts if ts is not None else typestore()
         T = self.ts.types
         self.Time = T["builtin_interfaces/msg/Time"]
         self.Header = T["std_msgs/msg/Header"]
@@ -347,6 +426,41 @@ class _Encoder:
 
     def string(self, text: str) -> bytes:
         return bytes(self.ts.serialize_cdr(self.String(data=text), STRING_TYPE))
+
+    def objects(self, ns: int, frame_id: str, vehicles: list, uuids: dict) -> bytes:
+        """An autoware_perception_msgs/TrackedObjects of vehicle tuples (as `array`); ``uuids``: vehicle id ->
+        16 bytes (module docstring, "Autoware bags")."""
+        T = self.ts.types
+        P = "autoware_perception_msgs/msg/"
+        accel = T["geometry_msgs/msg/AccelWithCovariance"](
+            accel=T["geometry_msgs/msg/Accel"](linear=self.zero3, angular=self.zero3), covariance=self.zero36)
+        no_points = T["geometry_msgs/msg/Polygon"](points=[])
+        out = []
+        for vt in vehicles:
+            vid, x, y, h, v, length, width = vt[:7]
+            pose_cov, twist_cov = self.covariances(vt[7] if len(vt) > 7 else None)
+            pose = self.Pose(position=self.Point(x=float(x), y=float(y), z=0.0),
+                             orientation=self.Quaternion(x=0.0, y=0.0, z=math.sin(h / 2.0), w=math.cos(h / 2.0)))
+            twist = self.Twist(linear=self.Vector3(x=float(v), y=0.0, z=0.0), angular=self.zero3)
+            label = TRUCK if length >= TRUCK_LENGTH_M else CAR
+            kin = T[P + "TrackedObjectKinematics"](
+                pose_with_covariance=self.PoseCov(pose=pose, covariance=pose_cov),
+                twist_with_covariance=self.TwistCov(twist=twist, covariance=twist_cov),
+                acceleration_with_covariance=accel, orientation_availability=AVAILABLE, is_stationary=False)
+            shape = T[P + "Shape"](type=0, footprint=no_points,
+                                   dimensions=self.Vector3(x=float(length), y=float(width), z=HEIGHT_M[label]))
+            out.append(T[P + "TrackedObject"](
+                object_id=T["unique_identifier_msgs/msg/UUID"](uuid=np.frombuffer(uuids[vid], dtype=np.uint8)),
+                existence_probability=1.0, classification=[T[P + "ObjectClassification"](label=label, probability=1.0)],
+                kinematics=kin, shape=shape))
+        msg = T[TRACKED_OBJECTS_TYPE](header=self.header(ns, frame_id), objects=out)
+        return bytes(self.ts.serialize_cdr(msg, TRACKED_OBJECTS_TYPE))
+
+    def lanelet_map_bin(self, ns: int, frame_id: str, data: bytes, name: str) -> bytes:
+        T = self.ts.types
+        msg = T[LANELET_MAP_TYPE](header=self.header(ns, frame_id), version_map_format="", version_map="",
+                                  name_map=name, data=np.frombuffer(data, dtype=np.uint8))
+        return bytes(self.ts.serialize_cdr(msg, LANELET_MAP_TYPE))
 
 
 def _segment_frames(seg: Segment, fill_gap_s: float = FILL_GAP_S):
@@ -598,10 +712,11 @@ def _jsonable(o):
 # ---------------------------------------------------------------------- writing
 def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic: str = INPUT_TOPIC,
               source: dict | None = None, merge: bool | None = None, progress: bool = False,
-              feed: Feed | None = None) -> dict:
+              feed: Feed | None = None, autoware: bool = False) -> dict:
     """Write scenes as a self-contained bag (module docstring); returns a summary dict.
 
-    ``feed`` (default: exact) re-times the input messages (module docstring, "Feeds")."""
+    ``feed`` (default: exact) re-times the input messages (module docstring, "Feeds"). ``autoware``: Autoware's
+    TrackedObjects and map instead, no ground truth (module docstring, "Autoware bags")."""
     from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
     feed = (feed or Feed()).validate()
@@ -616,13 +731,27 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
     if not topic.startswith("/"):
         topic = "/" + topic
     odometry = feed.input_type == "odometry"
+    if autoware and odometry:
+        raise BagWriteError("--autoware writes Autoware's TrackedObjects: not with --input-type odometry")
     if odometry and topic == INPUT_TOPIC:
         topic = ODOMETRY_TOPIC
-    msgtype = ODOMETRY_TYPE if odometry else TRACKED_TYPE
-    if topic in (LANE_MAP_TOPIC, GROUND_TRUTH_TOPIC):
+    if autoware and topic == INPUT_TOPIC:
+        topic = TRACKED_OBJECTS_TOPIC
+    msgtype = TRACKED_OBJECTS_TYPE if autoware else ODOMETRY_TYPE if odometry else TRACKED_TYPE
+    if topic in (LANE_MAP_TOPIC, GROUND_TRUTH_TOPIC, VECTOR_MAP_TOPIC):
         raise BagWriteError(f"--topic {topic} is reserved for the lane map / ground truth")
     segments, merged = plan_segments(scenes, merge=merge)
-    enc = _Encoder()
+    vector_map = False
+    if autoware:
+        ts_aw, vector_map = autoware_typestore()
+        enc = _Encoder(ts_aw)
+        uuids = [{tr.vehicle_id: object_uuid(sc.scene_id, tr.vehicle_id) for _, sc, _ in seg.scenes for tr in sc.tracks}
+                 for seg in segments]
+        map_bins, map_notes = _lanelet_map_bins(segments) if vector_map else ({}, ["autoware_map_msgs' .msg files not "
+                                                                                   "found: no LaneletMapBin"])
+        vector_map = bool(map_bins)
+    else:
+        enc = _Encoder()
     frame_plan = []
     for seg in segments:
         frames, fillers = _segment_frames(seg)
@@ -651,7 +780,7 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
     for k, seg, sc, off in it:
         tracks = [tr for tr in sc.tracks if len(tr)]
         method, exact_times = time_restore_method([tr.t for tr in tracks], sc.dt)
-        if exact:
+        if exact or autoware:      # (an Autoware bag lists no samples: replay labels its tracks)
             ev = _events(sc)
         else:
             ev, smp, acw = _events(sc, with_samples=True)
@@ -670,7 +799,7 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
             "vehicles": [tr.vehicle_id for tr in tracks],
             "sizes": {tr.vehicle_id: [tr.length, tr.width] for tr in tracks},
             "observations": int(sum(len(tr) for tr in tracks)), "events": ev}
-        if not exact:       # what the bag holds of this scene under the feed (read back: datasets/rosbag.py)
+        if not exact and not autoware:   # what the bag holds of this scene under the feed (datasets/rosbag.py)
             per = feed_plan[k].per_vehicle
             fed = [per[tr.vehicle_id] for tr in tracks if tr.vehicle_id in per]
             entry.update({
@@ -707,7 +836,7 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
         "lane_map_files": lane_map_files, "events_total": events_total,
         "segments": gsegs, "scenes": gscenes,
     }
-    if not exact:
+    if not exact and not autoware:
         gt["feed"] = {**feed.to_dict(), "description": feed.describe()}
         gt["samples"] = {
             "rule": "samples.build_samples of the ORIGINAL scenes (EVALUATION.md; labels do not depend on the "
@@ -724,41 +853,56 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
     try:
         writer.open()
         ts = enc.ts
-        c_gt = writer.add_connection(GROUND_TRUTH_TOPIC, STRING_TYPE, typestore=ts, offered_qos_profiles=[qos(True)])
         c_map = writer.add_connection(LANE_MAP_TOPIC, STRING_TYPE, typestore=ts, offered_qos_profiles=[qos(True)])
+        c_vec = writer.add_connection(VECTOR_MAP_TOPIC, LANELET_MAP_TYPE, typestore=ts,
+                                      offered_qos_profiles=[qos(True)]) if vector_map else None
         c_in = writer.add_connection(topic, msgtype, typestore=ts, offered_qos_profiles=[qos(False, 10)])
-        writer.write(c_gt, first_ns - 2_000_000, enc.string(gt_text))
-        counts["ground_truth"] += 1
+        if not autoware:
+            c_gt = writer.add_connection(GROUND_TRUTH_TOPIC, STRING_TYPE, typestore=ts,
+                                         offered_qos_profiles=[qos(True)])
+            writer.write(c_gt, first_ns - 2_000_000, enc.string(gt_text))
+            counts["ground_truth"] += 1
+        if autoware:
+            counts["vector_maps"] = 0
+
+        def write_map(seg, at_ns):
+            writer.write(c_map, at_ns, enc.string(json.dumps(seg.lane_map.to_dict())))
+            counts["lane_maps"] += 1
+            if c_vec is not None:
+                writer.write(c_vec, at_ns, enc.lanelet_map_bin(at_ns, seg.lane_map.frame_id, map_bins[seg.lane_map_id],
+                                                               seg.lane_map.name or seg.lane_map_id))
+                counts["vector_maps"] += 1
+
+        def encode(k, ns, frame_id, vs):
+            return enc.objects(ns, frame_id, vs, uuids[k]) if autoware else enc.array(ns, frame_id, vs)
         bar = None
         if progress:
             from ..progress import bar as tqdm
             total = sum(len(f) for f, _ in frame_plan) if exact else sum(len(fs.records) for fs in feed_plan)
             bar = tqdm(total=total, desc=f"writing {out.name}", unit="msg", leave=False)
         if exact:
-            for seg, (frames, fillers) in zip(segments, frame_plan):
+            for k, (seg, (frames, fillers)) in enumerate(zip(segments, frame_plan)):
                 frame_id = seg.lane_map.frame_id
-                writer.write(c_map, frames[0][0] - 1_000_000, enc.string(json.dumps(seg.lane_map.to_dict())))
-                counts["lane_maps"] += 1
+                write_map(seg, frames[0][0] - 1_000_000)
                 for ns, refs in frames:
                     vs = [(tr.vehicle_id, tr.x[i], tr.y[i], tr.heading[i], tr.speed[i], tr.length, tr.width)
                           for _, tr, i in refs]
-                    writer.write(c_in, ns, enc.array(ns, frame_id, vs))
+                    writer.write(c_in, ns, encode(k, ns, frame_id, vs))
                     counts["frames"] += 1
                     counts["vehicle_observations"] += len(vs)
                     if bar is not None:
                         bar.update()
                 counts["filler_frames"] += fillers
         else:
-            for seg, fs in zip(segments, feed_plan):
+            for k, (seg, fs) in enumerate(zip(segments, feed_plan)):
                 frame_id = seg.lane_map.frame_id
-                writer.write(c_map, fs.records[0][0] - 1_000_000, enc.string(json.dumps(seg.lane_map.to_dict())))
-                counts["lane_maps"] += 1
+                write_map(seg, fs.records[0][0] - 1_000_000)
                 for rec, ns, vs in fs.records:
                     if odometry:
                         vid, x, y, h, v, _, _, cov = vs[0]
                         writer.write(c_in, rec, enc.odometry(ns, frame_id, vid, x, y, h, v, cov))
                     else:
-                        writer.write(c_in, rec, enc.array(ns, frame_id, vs))
+                        writer.write(c_in, rec, encode(k, ns, frame_id, vs))
                     counts["frames"] += 1
                     counts["vehicle_observations"] += len(vs)
                     if bar is not None:
@@ -766,11 +910,19 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
                 counts["filler_frames"] += fs.fillers
         if bar is not None:
             bar.close()
-        writer.set_custom_data("driving_intention.format", f"{GROUND_TRUTH_FORMAT} v{GROUND_TRUTH_VERSION}")
+        if autoware:
+            writer.set_custom_data("driving_intention.format", "autoware (TrackedObjects; no ground truth: replay "
+                                                               "labels its tracks)")
+            writer.set_custom_data("driving_intention.object_ids_file", OBJECT_IDS_FILE)
+            if vector_map:
+                writer.set_custom_data("driving_intention.vector_map_topic", VECTOR_MAP_TOPIC)
+        else:
+            writer.set_custom_data("driving_intention.format", f"{GROUND_TRUTH_FORMAT} v{GROUND_TRUTH_VERSION}")
         writer.set_custom_data("driving_intention.input_topic", topic)
         writer.set_custom_data("driving_intention.lane_map_topic", LANE_MAP_TOPIC)
-        writer.set_custom_data("driving_intention.ground_truth_topic", GROUND_TRUTH_TOPIC)
-        writer.set_custom_data("driving_intention.ground_truth_file", GROUND_TRUTH_FILE)
+        if not autoware:
+            writer.set_custom_data("driving_intention.ground_truth_topic", GROUND_TRUTH_TOPIC)
+            writer.set_custom_data("driving_intention.ground_truth_file", GROUND_TRUTH_FILE)
         writer.set_custom_data("driving_intention.lane_map_files", json.dumps(sorted(set(lane_map_files.values()))))
         if not exact:
             writer.set_custom_data("driving_intention.feed", json.dumps(feed.to_dict()))
@@ -787,7 +939,15 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
         p = out / lane_map_files[seg.lane_map_id]
         if not p.exists():
             p.write_text(json.dumps(seg.lane_map.to_dict(), indent=1))
-    (out / GROUND_TRUTH_FILE).write_text(json.dumps(gt, indent=1))
+    if autoware:
+        ids = [{"uuid": uuids[k][tr.vehicle_id].hex(), "scene": sc.scene_id, "vehicle": tr.vehicle_id,
+                "time_offset_ns": off}
+               for k, seg in enumerate(segments) for _, sc, off in seg.scenes for tr in sc.tracks]
+        (out / OBJECT_IDS_FILE).write_text(json.dumps(
+            {"rule": "uuid = md5('driving_intention/<scene id>/<vehicle id>')[:16]; bag stamp = original time + "
+                     "time_offset_ns", "objects": ids}, indent=1))
+    else:
+        (out / GROUND_TRUTH_FILE).write_text(json.dumps(gt, indent=1))
     if exact:
         duration = sum((f[-1][0] - f[0][0]) / NS for f, _ in frame_plan)
         last_s = frame_plan[-1][0][-1][0] / NS
@@ -800,10 +960,83 @@ def write_bag(scenes: list[Scene], out: str | Path, storage: str = "mcap", topic
                "scenes": len(gscenes), "merged_timeline": merged, "lane_maps": len(lane_map_files),
                "first_stamp_s": first_stamp / NS, "last_stamp_s": last_s,
                "data_duration_s": round(duration, 3), "events": events_total, **counts}
-    if not exact:
+    if not exact and not autoware:
         summary.update({"feed": feed.to_dict(), "input_type": msgtype, "samples": len(sample_rows)})
-    (out / "README.md").write_text(_readme(summary, gt))
+    if autoware:
+        summary.update({"input_type": msgtype, "autoware": True, "vector_map_topic": VECTOR_MAP_TOPIC if vector_map
+                        else None, "vector_map_notes": map_notes,
+                        **({"feed": feed.to_dict()} if not exact else {})})
+        (out / "README.md").write_text(_readme_autoware(summary, gt, feed))
+    else:
+        (out / "README.md").write_text(_readme(summary, gt))
     return summary
+
+
+def _lanelet_map_bins(segments) -> tuple[dict, list]:
+    """Per lane-map id the LaneletMapBin data (lanelet2_export.py), and notes; ({}, [why]) without lanelet2."""
+    from ..lanelet2_export import Lanelet2ExportError, lanelet_map_bin
+    out, notes = {}, []
+    for seg in segments:
+        if seg.lane_map_id in out:
+            continue
+        try:
+            data, exp = lanelet_map_bin(seg.lane_map)
+        except Lanelet2ExportError as exc:
+            return {}, [f"no LaneletMapBin: {exc}"]
+        out[seg.lane_map_id] = data
+        notes.extend(f"lane map {seg.lane_map_id}: {n}" for n in exp.notes)
+    return out, notes
+
+
+def _readme_autoware(summary: dict, gt: dict, feed: Feed) -> str:
+    src = gt.get("source") or {}
+    vec = summary["vector_map_topic"]
+    notes = summary.get("vector_map_notes") or []
+    map_rows = (f"| `{LANE_MAP_TOPIC}` | `{STRING_TYPE}` | reliable, transient_local, keep_last 1 (latched) | "
+                "the lane map JSON (`LaneMap.to_dict()`) the driving_intention node reads, 1 ms before the first "
+                "frame of its segment |")
+    if vec:
+        map_rows += (f"\n| `{vec}` | `{LANELET_MAP_TYPE}` | reliable, transient_local, keep_last 1 (latched) | "
+                     "the same map as Autoware's map loader publishes it: data = the bytes `lanelet2.io.write` writes "
+                     "(.bin) for "
+                     "the Lanelet2 map built from the lane map (driving_intention/lanelet2_export.py) |")
+        lim = ("\n\nWhat the Lanelet2 map cannot express (Lanelet2 links neighbours by a shared bound and successors "
+               "by shared end points; the lane map JSON keeps them):\n\n" + "\n".join(f"* {n}" for n in notes[:40])) \
+            if notes else "\n\nThe Lanelet2 map holds every lane, neighbour and successor of the lane map."
+    else:
+        lim = ("\n\nNo `/map/vector_map` (autoware_map_msgs/LaneletMapBin): " + "; ".join(notes or ["not available"]) +
+               ". The lane map is only the `/lane_map` String message above.")
+    timing = "the data's exact times" if feed.exact else f"the feed {feed.describe().replace('tracked_vehicles, ', '')}"
+    return f"""# driving_intention bag (Autoware)
+
+Written by `driving-intention bag --autoware` from `{src.get('path', '?')}` ({src.get('kind', '?')}):
+{summary['scenes']} scenes in {summary['segments']} lane-map segment(s), {summary['frames']} TrackedObjects messages
+({summary['filler_frames']} of them empty gap fillers), {summary['vehicle_observations']} objects, at {timing};
+the source has {summary['events']['left']} left / {summary['events']['right']} right lane changes. Storage:
+{summary['storage']}.
+
+This bag is what an Autoware system would record: Autoware's tracker output and map, and
+**no driving_intention ground truth**. `driving-intention replay` labels it from its own tracks
+(EVALUATION.md rules against the bag's lane map; `samples_source` "labelled_from_tracks").
+
+## Topics
+
+| topic | type | offered QoS | content |
+|---|---|---|---|
+| `{summary['topic']}` | `{TRACKED_OBJECTS_TYPE}` | reliable, volatile, keep_last 10 | one message per time step, header.stamp = data time (+ scene offset); per vehicle a TrackedObject: uuid = md5("driving_intention/<scene>/<vehicle>")[:16], classification CAR (TRUCK from {TRUCK_LENGTH_M:g} m length) with probability 1, pose with covariance, twist in the object frame (linear.x = speed), orientation AVAILABLE, shape BOUNDING_BOX (length, width, {HEIGHT_M[CAR]:g} / {HEIGHT_M[TRUCK]:g} m) |
+{map_rows}{lim}
+
+## Files next to the bag
+
+* `{LANE_MAP_DIR}/<digest>.json`: every lane map of the bag (the same JSON as on `{LANE_MAP_TOPIC}`).
+* `{OBJECT_IDS_FILE}`: which uuid is which vehicle of which scene, and the scene's time offset (bag stamp =
+  original time + offset).
+
+## Use
+
+    driving-intention replay THIS_BAG --json replay.json     # through the node (input_type tracked_objects)
+    driving-intention evaluate --data THIS_BAG --json ev.json   # the same labels, offline
+"""
 
 
 def _readme(summary: dict, gt: dict) -> str:
@@ -925,6 +1158,11 @@ def add_feed_arguments(p) -> None:
     e.add_argument("--speed-mps", type=float, default=0.0, metavar="V", help="white speed error, std V m/s")
     e.add_argument("--no-covariance", action="store_true",
                    help="leave the messages' covariances zero (default: they report the error's variances)")
+    a = p.add_argument_group("format")
+    a.add_argument("--autoware", action="store_true",
+                   help="write Autoware's TrackedObjects (on /perception/object_recognition/tracking/objects) and its "
+                        "map (LaneletMapBin on /map/vector_map, with /lane_map), no ground truth: replay labels the "
+                        "bag from its tracks")
 
 
 def feed_of_args(args) -> Feed:
@@ -964,10 +1202,15 @@ def cmd_bag(args) -> int:
                 sc.lane_map = lane_map
     if not scenes:
         raise DatasetError(f"{src}: nothing to write")
+    autoware = bool(getattr(args, "autoware", False))
     s = write_bag(scenes, args.out, storage=args.storage, topic=args.topic,
                   source={"path": str(src), "kind": kind, "lane_map_file": str(args.lane_map or "")}, progress=True,
-                  feed=feed)
-    if not feed.exact:
+                  feed=feed, autoware=autoware)
+    if autoware:
+        print(f"Autoware bag: TrackedObjects, no ground truth (replay labels its tracks); map on {LANE_MAP_TOPIC}"
+              + (f" and {s['vector_map_topic']} (LaneletMapBin)" if s["vector_map_topic"] else
+                 f" only ({'; '.join(s['vector_map_notes'])})"))
+    elif not feed.exact:
         print(f"feed: {feed.describe()}; {s['samples']} samples of the original data in the ground truth")
     print(f"wrote {s['path']} ({s['storage']}): {s['frames']} {s.get('input_type', TRACKED_TYPE)} on {s['topic']} "
           f"({s['filler_frames']} empty gap fillers), {s['vehicle_observations']} vehicle observations; "

@@ -6,32 +6,46 @@
 1. The bag is read back (datasets/rosbag.py). The samples scored: a bag written with feed options
    (``bag --rate/--jitter-ms/--drop/--latency-jitter-ms/--input-type``) lists the ORIGINAL data's
    samples in its ground truth (scene, vehicle, window end in bag stamps, label, h): those are scored,
-   so every feed of one dataset scores the same samples. A bag of the exact feed rebuilds them from its
-   scenes exactly as ``evaluate`` does (same feature set, region and smoothing as the model). A bag
-   without our ground truth (someone else's tracker, TrackedVehicleArray or Odometry, any rate) has no
-   samples: the report gives answer statistics and no accuracy. ``--lane-map`` supplies the map of a
-   bag that carries none.
+   so every feed of one dataset scores the same samples (``samples_source`` "ground_truth"). A bag of the
+   exact feed rebuilds them from its scenes exactly as ``evaluate`` does (same feature set, region and
+   smoothing as the model; "rebuilt_from_scenes"). A bag without our ground truth -- someone's recorded
+   drive: TrackedVehicleArray or Odometry at any timing, or Autoware's TrackedObjects (vehicles only:
+   car, truck, bus, trailer, motorcycle) -- is labelled from the tracks it holds ("labelled_from_tracks"):
+   its scenes (datasets/rosbag.py: one per lane-map segment, a track per id / uuid) go through
+   `datasets.rosbag.labelling_scenes` (resampled to the 10 Hz the label code expects when the bag's rate
+   differs) and samples.py's EVALUATION.md rules against the bag's lane map (or ``--lane-map``), exactly
+   as ``evaluate --data BAG`` labels it (later observations decide the label), and are then scored like
+   an exact-feed bag's. ``samples_source_counts`` counts the samples of each source,
+   ``samples_source_description`` says it in words, ``labelling`` what was done. ``--lane-map``
+   supplies the map of a bag that carries none; an Autoware bag's LaneletMapBin on ``.../vector_map`` is
+   read when it has no ``lane_map`` String messages (datasets/rosbag.py).
 2. The INSTALLED ``predictor`` executable starts as a separate process (ros/launcher.Predictor)
    with reliable input QoS, the model, the bag's first lane map as its file, and topic names of its
    own (a random namespace), on this run's ROS_DOMAIN_ID with loopback-only discovery (ros_env);
-   for an Odometry bag with ``input_type: odometry`` and ``odometry_topic`` = the replay's topic.
+   for an Odometry bag with ``input_type: odometry`` and ``odometry_topic`` = the replay's topic; for a
+   TrackedObjects bag with ``input_type: tracked_objects`` (Autoware mode), ``input_topic`` and
+   ``predicted_objects_topic`` of its own.
    A hand-shake is repeated until the node answers one: empty arrays stamped 1 s before the data
-   (TrackedVehicleArray), or one made-up vehicle (`PROBE_ID`, never scored) from 10 s before the data,
-   0.1 s apart (Odometry), so publisher, node and answer subscription are matched before the data.
+   (TrackedVehicleArray; an empty TrackedObjects), or one made-up vehicle (`PROBE_ID`, never scored)
+   from 10 s before the data, 0.1 s apart (Odometry), so publisher, node and answer subscription are
+   matched before the data.
 3. The bag's input messages are published over DDS in RECORD (log) time order, as the raw CDR bytes of
    the bag (no re-serialisation) -- with latency jitter that is not stamp order, as over a network --
    and the lane maps on a latched publisher on the node's lane_map_topic. Before a new lane map the
    replayer waits until what was sent is answered, publishes the map and waits for the node's "lane
    map replaced" log line, so no input is scored on the wrong map. Pacing:
    ``--rate R``: at R x real time by record time (re-anchored after a map change if behind).
-   ``--fast`` (the default), TrackedVehicleArray: at most `WINDOW` frames unanswered (the node answers
-   every array). ``--fast``, Odometry: the node answers on its own cycle, not per message, so the
-   replayer publishes slices of `SLICE_S` of record time and after each waits until an answer stamped at
+   ``--fast`` (the default), TrackedVehicleArray / TrackedObjects: at most `WINDOW` frames unanswered (the
+   node answers every message). ``--fast``, Odometry: the node answers on its own cycle, not per message,
+   so the replayer publishes slices of `SLICE_S` of record time and after each waits until an answer stamped at
    least (newest input stamp - `INPUT_LATENCY_S` - `SLICE_S`) arrives, or at most `SLICE_WAIT_S`
    (timeouts are counted in ``odometry_wait_timeouts``); at most `ODOM_DRAIN_S` before a lane map and at
    the end. Bounded in time whatever the node's answer schedule.
-4. Every VehicleIntentionArray is recorded. Each sample takes the node's latest answer for its vehicle
-   with stamp at or before (window end + half a feed period) and not older than `MAX_ANSWER_AGE_S`
+4. Every VehicleIntentionArray is recorded (its bytes; read for scoring by ros/cdr_intentions.py, which skips
+   the predicted paths, with a progress bar). TrackedObjects input: every PredictedObjects is counted too
+   (``predicted_objects``: received, inputs without one, messages whose object count differs from their
+   input's) -- every input must be answered with all its objects. Each sample takes the node's latest
+   answer for its vehicle with stamp at or before (window end + half a feed period) and not older than `MAX_ANSWER_AGE_S`
    (`match_answers`; window end = original time + the scene's bag offset; feed period = the ground
    truth's feed setting, else the median spacing of the vehicle's stamps in the bag). At the exact
    feed that is the answer at the window end's own stamp, as before. The report is
@@ -44,7 +58,8 @@
    lane change (an exact bag's rebuilt from its scenes, a re-timed bag's listed in its ground truth), by the
    same answer rule, never part of the metrics above (``--plots`` adds around_lane_change.png). The command
    exits 1 when an exact-feed bag leaves anything unanswered (re-timed bags: when the node answered
-   nothing or the replay gave up).
+   nothing or the replay gave up; TrackedObjects bags also when an input got no PredictedObjects or one with
+   another object count).
 """
 from __future__ import annotations
 
@@ -60,8 +75,10 @@ from pathlib import Path
 import numpy as np
 
 from .. import ros_env
-from ..datasets.rosbag import (LANE_MAP_TOPIC, NS, ODOMETRY_TYPE, STRING_TYPE, TRACKED_TYPE, BagError,
-                               ground_truth_samples, header_stamp_ns, parse_lane_map, read_bag, stamp_ns)
+from ..datasets.rosbag import (LANE_MAP_TOPIC, LANELET_MAP_TYPE, NS, ODOMETRY_TYPE, STRING_TYPE,
+                               TRACKED_OBJECTS_TYPE, TRACKED_TYPE, VEHICLE_LABELS, BagError, ground_truth_samples,
+                               header_stamp_ns, labelling_scenes, lanelet_map_bin_to_lane_map, parse_lane_map,
+                               read_bag, stamp_ns, vector_map_connections)
 
 WINDOW = 4                 # --fast: frames in flight at most
 ANSWER_TIMEOUT_S = 30.0    # no answer for this long while frames are outstanding: a stall (reported)
@@ -77,6 +94,14 @@ SLICE_WAIT_S = 0.5         # ... at most this long for an answer that covers the
 ODOM_DRAIN_S = 2.0         # Odometry: before a lane map and at the end, wait at most this long
 PROBE_ID = "__replay_handshake__"
 STATUS_NAMES = {0: "ok", 1: "insufficient_history", 2: "off_map", 3: "invalid_input"}
+# where the scored samples come from (report key samples_source)
+SOURCE_GROUND_TRUTH = "ground_truth"             # a re-timed bag's list of the original data's samples
+SOURCE_REBUILT = "rebuilt_from_scenes"           # our exact bag: rebuilt from its scenes as evaluate does
+SOURCE_LABELLED = "labelled_from_tracks"         # any other bag: labelled from the tracks it holds
+SOURCES = (SOURCE_GROUND_TRUTH, SOURCE_REBUILT, SOURCE_LABELLED)
+SOURCE_TEXT = {SOURCE_GROUND_TRUTH: "ground truth (original data)", SOURCE_REBUILT: "rebuilt from the bag's scenes",
+               SOURCE_LABELLED: "labelled from the bag's tracks (EVALUATION.md rules on its lane map)"}
+DECODE_BAR_MIN = 200       # answers: more than this many are read with a progress bar
 
 
 class ReplayError(RuntimeError):
@@ -102,24 +127,43 @@ class ReplayResult:
         f = self.facts
         if f.get("gave_up"):
             return False
-        if f.get("feed") is None and f.get("input_type") == TRACKED_TYPE and f.get("samples_source") != "none":
+        po = f.get("predicted_objects")
+        if po and (po["inputs_without_predicted_objects"] or po["object_count_mismatches"]):
+            return False
+        if f.get("feed") is None and f.get("input_type") == TRACKED_TYPE and f.get("samples_source") == SOURCE_REBUILT:
             return f["missing_answers"] == 0 and f["missing_sample_predictions"] == 0 and \
                 f["missing_vehicle_answers"] == 0
         return f["answers_received"] > 0 and not f.get("missing_answers")
 
 
+def _map_text(reader, conn, raw) -> str:
+    """The lane map text of a lane-map message: a String's data, or an Autoware LaneletMapBin read as a lane map
+    (datasets/rosbag.py) and given as its JSON (what the node's lane_map_topic takes)."""
+    if conn.msgtype == LANELET_MAP_TYPE:
+        lm = lanelet_map_bin_to_lane_map(reader.deserialize(raw, LANELET_MAP_TYPE).data,
+                                         f"LaneletMapBin on {conn.topic}")
+        return json.dumps(lm.to_dict())
+    return reader.deserialize(raw, STRING_TYPE).data
+
+
 def _first_map(reader, map_conns):
-    for _, _, raw in reader.messages(connections=map_conns):
-        return reader.deserialize(raw, STRING_TYPE).data
+    for conn, _, raw in reader.messages(connections=map_conns):
+        return _map_text(reader, conn, raw)
     return None
 
 
-def _empty_samples():
-    from ..samples import SampleSet
-    e = np.zeros(0)
-    o = np.zeros(0, dtype=object)
-    return SampleSet(np.zeros((0, 0, 0)), np.zeros(0, dtype=np.int64), e, o, o, o, e, o, np.zeros(0, bool),
-                     np.zeros(0, bool), "none", ())
+def sequence_count(raw) -> int:
+    """The element count of the sequence right after the std_msgs/Header of a CDR message (the objects of a
+    TrackedObjects / PredictedObjects), without deserialising; -1 when the bytes are too short."""
+    import struct
+    fmt = "<I" if raw[1] == 1 else ">I"
+    if len(raw) < 16:
+        return -1
+    (n,) = struct.unpack_from(fmt, raw, 12)
+    at = (16 + n + 3) & ~3
+    if at + 4 > len(raw):
+        return -1
+    return struct.unpack_from(fmt, raw, at)[0]
 
 
 def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = None, domain_id: int | None = None,
@@ -142,6 +186,7 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
     t_setup = time.time()
     contents = read_bag(bag, lane_map=lane_map, progress=progress)
     odometry = contents.input_type == ODOMETRY_TYPE
+    objects = contents.input_type == TRACKED_OBJECTS_TYPE
     model = load_model(model_path)
     settings = model.meta.get("settings", {})
     region = RegionParams(**(settings.get("region") or {}))
@@ -151,7 +196,7 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
     ac, ac_ns = None, np.zeros(0, dtype=np.int64)   # the after-change windows (reported apart)
     if listed is not None:                     # a re-timed bag: the ORIGINAL data's samples
         samples, sample_ns = listed
-        source = "ground truth (original data)"
+        source = SOURCE_GROUND_TRUTH
         ac, ac_ns = ground_truth_samples(contents.ground_truth, "after_change") or (None, ac_ns)
         if ac is None:
             notes.append("the bag's ground truth lists no after-change windows (written before they were): "
@@ -161,15 +206,25 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
                          f"uses {settings.get('smooth_s', 0.5)}")
     elif contents.ground_truth is not None:    # an exact bag: rebuilt from its scenes, as evaluate does
         samples, ac = build_samples_and_after_change(contents.scenes, model.feature_set, region,
-                                                     settings.get("smooth_s", 0.5))
+                                                     settings.get("smooth_s", 0.5), progress=progress)
         offsets = contents.scene_offsets_ns()
         sample_ns = np.array([offsets[sc] + stamp_ns(t) for sc, t in zip(samples.scene, samples.t_end)],
                              dtype=np.int64)
         ac_ns = np.array([offsets[sc] + stamp_ns(t) for sc, t in zip(ac.scene, ac.t_end)], dtype=np.int64)
-        source = "rebuilt from the bag's scenes"
-    else:                                       # someone else's tracker: answer statistics only
-        samples, sample_ns = _empty_samples(), np.zeros(0, dtype=np.int64)
-        source = "none"
+        source = SOURCE_REBUILT
+    else:                                       # someone's recorded drive: labelled from its tracks
+        scenes_l, labelling = labelling_scenes(contents)
+        samples, ac = build_samples_and_after_change(scenes_l, model.feature_set, region,
+                                                     settings.get("smooth_s", 0.5), progress=progress)
+        sample_ns = np.array([stamp_ns(t) for t in samples.t_end], dtype=np.int64)   # bag stamps (offset 0)
+        ac_ns = np.array([stamp_ns(t) for t in ac.t_end], dtype=np.int64)
+        source = SOURCE_LABELLED
+        labelling.update({"rule": "samples.build_samples of the bag's tracks (EVALUATION.md) on its lane map",
+                          "lane_map": "--lane-map" if lane_map is not None else contents.map_source,
+                          "tracks": int(sum(len(sc.tracks) for sc in scenes_l)),
+                          "skipped_objects": dict(contents.skipped_objects)})
+        if objects:
+            labelling["vehicle_labels"] = list(VEHICLE_LABELS)
     feed = gt.get("feed")
 
     map_topic = gt.get("lane_map_topic", LANE_MAP_TOPIC)
@@ -183,6 +238,8 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
     topics = {"input_topic": f"{ns}/tracked_vehicles", "odometry_topic": f"{ns}/odometry",
               "output_topic": f"{ns}/vehicle_intentions", "markers_topic": f"{ns}/markers",
               "diagnostics_topic": f"{ns}/diagnostics", "lane_map_topic": f"{ns}/lane_map"}
+    if objects:
+        topics.update(input_topic=f"{ns}/tracked_objects", predicted_objects_topic=f"{ns}/predicted_objects")
     depth = 100 if rate is None else 1000
     if odometry:
         depth = 1000
@@ -195,6 +252,8 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
         in_conns = [c for c in reader.connections if c.topic in in_topics and c.msgtype == in_type]
         map_conns = [] if lane_map is not None else \
             [c for c in reader.connections if c.topic == map_topic and c.msgtype == STRING_TYPE]
+        if lane_map is None and not map_conns and contents.map_source == "vector_map":
+            map_conns = vector_map_connections(reader.connections)    # an Autoware recording's Lanelet2 map
         if lane_map is not None:
             first_text = json.dumps(lane_map.to_dict())
         else:
@@ -210,6 +269,10 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
                   "publish_markers": False, "stale_s": STALE_S}
         if odometry:                    # the cycle timing the pacing below relies on, not assumed
             params.update(input_type="odometry", input_latency_s=INPUT_LATENCY_S)
+        if objects:                     # Autoware mode: the vehicles the labels take
+            from .parameters import OBJECT_LABELS
+            names = {v: k for k, v in OBJECT_LABELS.items()}
+            params.update(input_type="tracked_objects", vehicle_labels=",".join(names[v] for v in VEHICLE_LABELS))
         with Predictor(params, domain_id=domain, log_path=log_path) as node_proc:
             try:
                 facts = _run(reader, in_conns, map_conns, node_proc, topics, first_map.digest(), rate, window,
@@ -228,7 +291,9 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
 
     # ------------------------------------------------------------------ scoring
     answers = facts.pop("_answers")
-    by_key, by_vehicle, status_of, status_counts, n_int = _decode(answers)
+    t_decode = time.time()
+    by_key, by_vehicle, status_of, status_counts, n_int = _decode(answers, progress)
+    decode_s = time.time() - t_decode
     period_s = _periods(contents, feed)
     n = len(samples)
     prob, answered, had_answer, missing = match_answers(samples.vehicle, sample_ns, by_key, by_vehicle, period_s,
@@ -245,7 +310,10 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
         # Odometry: the node answers every tracked vehicle per cycle, not per message
         "missing_vehicle_answers": None if odometry else published_v - n_int,
         "answer_status": status_counts, **warm,
-        "samples_source": source, "samples": n, "samples_answered": int(had_answer.sum()),
+        "samples_source": source, "samples_source_description": SOURCE_TEXT[source],
+        "samples_source_counts": {k: (n if k == source else 0) for k in SOURCES},
+        **({"labelling": labelling} if source == SOURCE_LABELLED else {}),
+        "samples": n, "samples_answered": int(had_answer.sum()),
         "samples_without_answer": int(n - had_answer.sum()), "samples_scored": int(answered.sum()),
         "missing_sample_predictions": len(missing), "missing_examples": missing[:20],
         "answer_rule": f"a sample takes the vehicle's latest answer with stamp in [window end - {MAX_ANSWER_AGE_S:g} s, "
@@ -254,7 +322,7 @@ def replay_bag(bag: str | Path, model_path: str | Path, rate: float | None = Non
         "data_duration_s": round(seg_dur, 3), "bag_span_s": round(span, 3),
         "replay_speed_x": round(seg_dur / wall, 3) if wall > 0 else None,
         "bag_span_speed_x": round(span / wall, 3) if wall > 0 else None,
-        "setup_s": round(facts.pop("_t_start") - t_setup, 3),
+        "setup_s": round(facts.pop("_t_start") - t_setup, 3), "answers_decode_s": round(decode_s, 3),
         "sample_key": "(vehicle id, original t_end + scene bag offset) vs an answer's (id, header.stamp)",
         "notes": notes,
     })
@@ -375,6 +443,14 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
     from std_msgs.msg import Header, String
 
     odometry = contents.input_type == ODOMETRY_TYPE
+    objects = contents.input_type == TRACKED_OBJECTS_TYPE
+    aw = None
+    if objects:
+        from . import autoware_msgs
+        try:
+            aw = autoware_msgs.require()
+        except RuntimeError as exc:
+            raise ReplayError(f"a TrackedObjects bag needs Autoware's messages: {exc}") from None
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = None
@@ -408,15 +484,31 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
         node.create_subscription(VehicleIntentionArray, topics["output_topic"], on_answer,
                                  QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                                             depth=1000), raw=True)
+        predicted: dict = {}          # TrackedObjects: stamp -> [PredictedObjects received, their object counts]
+
+        def on_predicted(raw: bytes) -> None:
+            st = header_stamp_ns(raw)
+            if st in probes:
+                return
+            c = predicted.setdefault(st, [0, []])
+            c[0] += 1
+            c[1].append(sequence_count(raw))
+
         if odometry:
             pub = node.create_publisher(Odometry, topics["odometry_topic"], reliable)
+        elif objects:
+            pub = node.create_publisher(aw.TrackedObjects, topics["input_topic"], reliable)
+            node.create_subscription(aw.PredictedObjects, topics["predicted_objects_topic"], on_predicted,
+                                     QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                                history=HistoryPolicy.KEEP_LAST, depth=1000), raw=True)
         else:
             pub = node.create_publisher(TrackedVehicleArray, topics["input_topic"], reliable)
         map_pub = node.create_publisher(String, topics["lane_map_topic"], latched)
         node_proc.wait_ready(timeout=60.0)
         deadline = time.time() + MATCH_TIMEOUT_S
         while not (pub.get_subscription_count() > 0 and map_pub.get_subscription_count() > 0
-                   and node.count_publishers(topics["output_topic"]) > 0):
+                   and node.count_publishers(topics["output_topic"]) > 0
+                   and (not objects or node.count_publishers(topics["predicted_objects_topic"]) > 0)):
             ex.spin_once(timeout_sec=0.02)
             if time.time() > deadline:
                 raise ReplayError(f"the predictor did not match the replayer's topics in {MATCH_TIMEOUT_S} s: "
@@ -442,6 +534,8 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
                 m = Odometry(header=hdr, child_frame_id=PROBE_ID)
                 m.pose.pose.orientation.w = 1.0
                 pub.publish(m)
+            elif objects:
+                pub.publish(aw.TrackedObjects(header=hdr))
             else:
                 pub.publish(TrackedVehicleArray(header=hdr))
             probe_ns += probe_step
@@ -453,6 +547,7 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
         published_maps = 0
         vehicles_published = 0
         sent: dict = {}
+        sent_objects: dict = {}       # TrackedObjects: stamp -> object counts of the inputs sent
         maps_applied = 0
         current = digest0
         throttled = 0
@@ -525,9 +620,11 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
             if id(conn) in is_map:
                 text_key = hash(raw)
                 if text_key not in digests:
-                    text = reader.deserialize(raw, STRING_TYPE).data
-                    digests[text_key] = parse_lane_map(text, f"lane map on {conn.topic}").digest()
-                dg = digests[text_key]
+                    text = _map_text(reader, conn, raw)
+                    # a LaneletMapBin goes to the node as the String of its lane map JSON
+                    out = raw if conn.msgtype == STRING_TYPE else String(data=text)
+                    digests[text_key] = (parse_lane_map(text, f"lane map on {conn.topic}").digest(), out)
+                dg, map_msg = digests[text_key]
                 if odometry:
                     if published and not wait_covered(ODOM_DRAIN_S, "draining before a lane map"):
                         slice_timeouts += 1
@@ -537,7 +634,7 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
                     gave_up = True
                     break
                 before = node_proc.log().count(map_log_key)
-                map_pub.publish(raw)
+                map_pub.publish(map_msg)
                 published_maps += 1
                 if dg != current:
                     ok = _wait_log(ex, node_proc, map_log_key, before + 1, MAP_TIMEOUT_S)
@@ -587,6 +684,8 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
             in_slice += 1
             newest_sent[0] = max(newest_sent[0], st)
             sent[st] = sent.get(st, 0) + 1
+            if objects:
+                sent_objects.setdefault(st, []).append(sequence_count(raw))
             if odometry:
                 vehicles_published += 1
             else:
@@ -611,6 +710,18 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
         else:
             missing_frames = sum(max(0, k - answered.get(s, 0)) for s, k in sent.items())
             extra_answers = sum(max(0, k - sent.get(s, 0)) for s, k in answered.items())
+        po = None
+        if objects:         # every input answered by a PredictedObjects with all its objects
+            got = sorted(c for v in predicted.values() for c in v[1])
+            want = sorted(c for v in sent_objects.values() for c in v)
+            without = sum(max(0, len(v) - predicted.get(s, [0])[0]) for s, v in sent_objects.items())
+            mismatch = sum(1 for s, v in sent_objects.items() if s in predicted and
+                           sorted(predicted[s][1]) != sorted(v))
+            po = {"topic": topics["predicted_objects_topic"], "received": sum(v[0] for v in predicted.values()),
+                  "inputs": sum(len(v) for v in sent_objects.values()), "inputs_without_predicted_objects": without,
+                  "object_count_mismatches": mismatch, "objects_received": int(sum(c for c in got if c > 0)),
+                  "objects_sent": int(sum(c for c in want if c > 0)),
+                  "unexpected": sum(max(0, v[0] - len(sent_objects.get(s, []))) for s, v in predicted.items())}
         return {
             "mode": "fast" if rate is None else "rate", "rate": rate,
             "window": window if rate is None and not odometry else None,
@@ -625,6 +736,7 @@ def _run(reader, in_conns, map_conns, node_proc, topics, digest0, rate, window, 
             "odometry_slice_waits": slice_waits if odometry else None,
             "odometry_wait_timeouts": slice_timeouts if odometry else None,
             "wall_time_s": round(t_end - t_start, 3), "_t_start": t_start, "_answers": answers,
+            **({"predicted_objects": po} if po is not None else {}),
         }
     finally:
         if node is not None:
@@ -643,31 +755,37 @@ def _wait_log(ex, node_proc, key: str, count: int, timeout: float) -> bool:
     return False
 
 
-def _decode(answers: list):
+def _decode(answers: list, progress: bool = False):
     """(vehicle, stamp_ns) -> (status, prob, reason); per-vehicle sorted stamps and their statuses; status
-    counts; entries."""
-    from driving_intention_msgs.msg import VehicleIntentionArray
-    from rclpy.serialization import deserialize_message
+    counts; entries. The answers' bytes are read by ros/cdr_intentions.py (their paths skipped)."""
+    from .cdr_intentions import decode_or_deserialize
 
     by_key: dict = {}
     per_vehicle: dict = {}
     counts: dict = {}
     n = 0
-    for raw in answers:
-        msg = deserialize_message(raw, VehicleIntentionArray)
-        st = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
-        for v in msg.intentions:
-            if v.id == PROBE_ID:
+    it = answers
+    if progress and len(answers) > DECODE_BAR_MIN:
+        from ..progress import bar as tqdm
+        it = tqdm(answers, desc="reading answers", unit="msg", leave=False, mininterval=0.5)
+    for raw in it:
+        msg = decode_or_deserialize(raw)
+        st = msg.stamp_ns
+        status = msg.status.tolist()
+        prob = msg.prob.astype(np.float64).tolist()
+        reasons = msg.status_reason
+        for i, vid in enumerate(msg.ids):
+            if vid == PROBE_ID:
                 continue
             n += 1
-            name = STATUS_NAMES.get(v.status, str(v.status))
+            s = status[i]
+            name = STATUS_NAMES.get(s, str(s))
             counts[name] = counts.get(name, 0) + 1
-            key = (v.id, st)
+            key = (vid, st)
             if key in by_key:
                 continue
-            by_key[key] = (int(v.status), (float(v.probability_left), float(v.probability_right),
-                                           float(v.probability_keep)), v.status_reason)
-            per_vehicle.setdefault(v.id, []).append(st)
+            by_key[key] = (s, tuple(prob[i]), reasons[i])
+            per_vehicle.setdefault(vid, []).append(st)
     by_vehicle = {vid: np.array(sorted(s), dtype=np.int64) for vid, s in per_vehicle.items()}
     status_of = {vid: np.array([by_key[(vid, int(t))][0] for t in st], dtype=np.int64)
                  for vid, st in by_vehicle.items()}
@@ -695,7 +813,7 @@ def cmd_replay(args) -> int:
     mp = f["messages_published"]
     speed = f"{f['replay_speed_x']:.1f} x real time" if f["replay_speed_x"] else "-"
     mode = f["mode"] if f["rate"] is None else f"{f['rate']:g} x real time"
-    kind = "Odometry messages" if f["input_type"] == ODOMETRY_TYPE else "frames"
+    kind = {ODOMETRY_TYPE: "Odometry messages", TRACKED_OBJECTS_TYPE: "TrackedObjects"}.get(f["input_type"], "frames")
     missing_a = "" if f["missing_answers"] is None else f" ({f['missing_answers']} missing)"
     missing_v = "" if f["missing_vehicle_answers"] is None else f", {f['missing_vehicle_answers']} missing"
     print(f"replayed {args.bag} through the predictor ({mode}; domain "
@@ -705,6 +823,11 @@ def cmd_replay(args) -> int:
           f"{f['lane_map_changes_applied']} lane-map changes applied")
     if f.get("feed"):
         print(f"feed: {f['feed'].get('description', f['feed'])}")
+    po = f.get("predicted_objects")
+    if po:
+        print(f"PredictedObjects: {po['received']} received for {po['inputs']} inputs "
+              f"({po['inputs_without_predicted_objects']} inputs without one, {po['object_count_mismatches']} with "
+              f"another object count; {po['objects_received']} of {po['objects_sent']} objects)")
     share = f["ok_share_after_warmup"]
     print(f"vehicle answers OK after the {f['warmup_s']:g} s warm-up: "
           f"{'-' if share is None else f'{share:.3f}'} ({f['vehicle_answers_ok_after_warmup']} of "
@@ -712,11 +835,20 @@ def cmd_replay(args) -> int:
     print(f"wall {f['wall_time_s']:.1f} s for {f['data_duration_s']:.1f} s of data = {speed} "
           f"(bag stamps incl. gaps between scenes: {f['bag_span_s']:.1f} s = {f['bag_span_speed_x']:.1f} x; "
           f"set-up {f['setup_s']:.1f} s)")
-    if f["samples_source"] == "none":
-        print("samples: none (a bag without driving_intention ground truth: answer statistics only, no accuracy)")
+    if f["samples"] == 0:
+        print(f"samples ({f['samples_source']}): none (no EVALUATION.md window in the bag's tracks: answer "
+              "statistics only, no accuracy)")
     else:
-        print(f"samples ({f['samples_source']}): {f['samples']}, answered {f['samples_answered']}, without an "
-              f"answer {f['samples_without_answer']}, scored (status OK) {f['samples_scored']}")
+        print(f"samples ({f['samples_source']}: {f['samples_source_description']}): {f['samples']}, answered "
+              f"{f['samples_answered']}, without an answer {f['samples_without_answer']}, scored (status OK) "
+              f"{f['samples_scored']}")
+    if f.get("labelling"):
+        lab = f["labelling"]
+        res_ = [s for s in lab["scenes"] if s["resampled_to_hz"]]
+        print(f"labelled from {lab['tracks']} tracks of {len(lab['scenes'])} scene(s) on the lane map of "
+              f"{lab['lane_map']}" + (f"; {len(res_)} scene(s) resampled to {lab['rate_hz']:g} Hz (bag rate "
+                                      f"{res_[0]['bag_rate_hz']} Hz)" if res_ else "")
+              + (f"; objects not tracked: {lab['skipped_objects']}" if lab.get("skipped_objects") else ""))
     if rep.get("horizons_s"):
         print(format_table(rep))
     if rep.get("after_change") or rep.get("second_change"):
