@@ -7,6 +7,8 @@
     driving-intention inspect  MODEL.npz
     driving-intention fit-check --data DIR [--model MODEL.npz] [--json OUT.json]   (input vs training ranges)
     driving-intention paths    --data DIR [--config FILE] [--folds 5] [--json OUT.json]   (paths, time to change: CV)
+    driving-intention autoware-rule --data DIR --json OUT.json [--config FILE] [--folds 5] [--max-keep-alarm 0.01]
+                               (the default, CV, against Autoware's lane-change rule: macro-F1 per h, lead time)
     driving-intention lanemap  (--ngsim-12ft | --commonroad FILE.xml | --lanelet2 FILE.osm --origin LAT,LON)
                                --out FILE.yaml
     driving-intention bag      --data DIR --out BAG [--storage mcap|sqlite3] [--lane-map FILE]
@@ -368,6 +370,17 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--path-set", action="append", metavar="KEY=VALUE",
                     help="a predicted_paths.PathSettings value (lc_half_s, keep_settle_s, default_ttlc_s)")
     pe.set_defaults(func=_delegate("driving_intention.path_eval", "cmd_paths"))
+
+    ar = sub.add_parser("autoware-rule", help="the default predictor (k-fold CV) against Autoware-style lane-change "
+                                              "rules: macro-F1 per h and lead time at <= 1 %% keep false alarms")
+    ar.add_argument("--data", type=Path, action="append", required=True)
+    ar.add_argument("--json", type=Path, required=True)
+    ar.add_argument("--config", type=Path, default=None, help="training settings (default config/train/default.yaml)")
+    ar.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting of the --config")
+    ar.add_argument("--folds", type=int, default=5)
+    ar.add_argument("--max-keep-alarm", type=float, default=0.01, metavar="SHARE",
+                    help="the default's P(change) threshold calls at most this share of keep windows a change (0.01)")
+    ar.set_defaults(func=_delegate("driving_intention.autoware_rule", "cmd_autoware_rule"))
 
     lm = sub.add_parser("lanemap", help="write a lane map YAML")
     g = lm.add_mutually_exclusive_group(required=True)
