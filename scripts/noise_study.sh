@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The noisy-positions study (docs/noise/README.md): every figure there, re-run.
-#   scripts/noise_study.sh [STEPS]      STEPS: any of cv feeds paths tables (default: all)
+#   scripts/noise_study.sh [STEPS]      STEPS: any of cv before feeds paths tables (default: all)
 # cv:     5-fold CV offline through the node's code, each of the three recipes (default, tracker, v2x) trained
 #         once per fold and scored on the same windows clean and through each error level (cv --noise);
 #         CSV set ~20 min per recipe, CommonRoad ~1 min
+# before: the clean CV of the code before the estimator (48da386, the same recipe): docs/noise/cv_*_48da386.json
 # feeds:  the same through the live node over DDS (feeds --feed ...: the held-out scenes as noisy bags);
-#         CommonRoad ~15 min per recipe, CSV ~25-45 min per recipe (default and v2x)
+#         CommonRoad ~15 min per recipe, CSV ~45 min (the default; the CSV set's tracker and v2x figures: cv)
 # paths:  predicted paths and time to lane change through the errors (paths --noise), CommonRoad
 # tables: docs/noise/*.md and *.png from the reports (scripts/noise_table.py)
 # Reports go to .cache/noise/ (the tables read them from there). Loopback only: feeds applies ros_env.
@@ -16,7 +17,7 @@ D=${DATA:-../shared/data}
 C=.cache/noise
 mkdir -p "$C" docs/noise
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
-STEPS=${1:-"cv feeds paths tables"}
+STEPS=${1:-"cv before feeds paths tables"}
 step() { [[ " $STEPS " == *" $1 "* ]]; }
 need() { [[ -n "${FRESH:-}" || ! -s "$1" ]]; }
 LEVELS="--noise white0.3 --noise white1.0 --noise drift0.5 --noise drift1.0 --noise drift1.0_nocov"
@@ -35,6 +36,16 @@ if step cv; then
   done
 fi
 
+if step before; then          # the clean feed with the code before the estimator (48da386: the same recipe)
+  scripts/worktree_at.sh 48da386 .cache/noise_rev
+  for set in vehicles commonroad; do
+    j=$PWD/docs/noise/cv_${set}_48da386.json
+    need "$j" && (cd .cache/noise_rev && PYTHONPATH=$PWD ../../.venv/bin/python -m driving_intention cv \
+      --data "$(cd ../.. && realpath "$D")/ngsim_us101_$set" --config config/train/default.yaml --json "$j")
+  done
+  git worktree remove --force .cache/noise_rev
+fi
+
 if step feeds; then
   dom=61
   for set in commonroad vehicles; do
@@ -44,7 +55,7 @@ if step feeds; then
         case $r in
           default) f="--feed exact --feed white0.3 --feed white1.0 --feed drift1.0" ;;
           tracker) continue ;;                                  # (its CSV figures: cv)
-          v2x)     f="--feed exact --feed drift0.5 --feed drift1.0 --feed drift1.5 --feed drift1.0_nocov" ;;
+          v2x)     continue ;;                                  # (its CSV figures: cv)
         esac
       fi
       j=$C/feeds_${set}_$r.json
@@ -68,9 +79,11 @@ fi
 
 if step tables; then
   T=".venv/bin/python scripts/noise_table.py --out-dir docs/noise"
-  $T --name cv_vehicles --run "default=$C/cv_vehicles_default.json" --run "tracker=$C/cv_vehicles_tracker.json" \
+  $T --name cv_vehicles --run "default at 48da386=docs/noise/cv_vehicles_48da386.json" \
+     --run "default=$C/cv_vehicles_default.json" --run "tracker=$C/cv_vehicles_tracker.json" \
      --run "v2x=$C/cv_vehicles_v2x.json" --run "v2x, headings only=$C/cv_vehicles_v2x_heading_only.json"
-  $T --name cv_commonroad --run "default=$C/cv_commonroad_default.json" --run "tracker=$C/cv_commonroad_tracker.json" \
+  $T --name cv_commonroad --run "default at 48da386=docs/noise/cv_commonroad_48da386.json" \
+     --run "default=$C/cv_commonroad_default.json" --run "tracker=$C/cv_commonroad_tracker.json" \
      --run "v2x=$C/cv_commonroad_v2x.json"
   runs=()
   for set in commonroad vehicles; do
