@@ -5,7 +5,7 @@
   ros__parameters:
     # model file (.npz); empty = the bundled default config/models/default.npz
     model_file: ""
-    # lane map (YAML/JSON), absolute or relative to config/
+    # lane map: a YAML/JSON lane map, a Lanelet2 map (.osm, with lanelet2_origin) or an Autoware map folder, absolute or relative to config/; empty = none: the node starts without a map and answers every vehicle STATUS_OFF_MAP until one arrives on vector_map_topic or lane_map_topic (one of them must then be set)
     lane_map_file: "lanes/us101_ngsim_12ft.yaml"
     # [latitude, longitude] of the UTM projection origin of a Lanelet2 lane_map_file (.osm); the map frame is that projection's local metric frame (docs/lanelet2.md); [0.0, 0.0] = not set, which an .osm map refuses; YAML/JSON maps ignore it
     lanelet2_origin: [0.0, 0.0]
@@ -21,8 +21,10 @@
     predicted_objects_topic: "predicted_objects"
     # input_type tracked_objects: the objects predicted, by their most probable classification, as comma-separated ObjectClassification label names (unknown, car, truck, bus, trailer, motorcycle, bicycle, pedestrian, animal, hazard, over_drivable, under_drivable)
     vehicle_labels: "car,truck,bus,trailer,motorcycle"
-    # latched std_msgs/String with a lane map (YAML/JSON); a new map replaces the current one and restarts all windows; empty = no subscription
-    lane_map_topic: "lane_map"
+    # std_msgs/String with a lane map (YAML/JSON; reliable, transient local, depth 1): each one, checked as at start-up, replaces the current map and restarts all windows; empty = no subscription (a lane_map_file alone is never replaced)
+    lane_map_topic: ""
+    # autoware_map_msgs/LaneletMapBin with Autoware's Lanelet2 map (Autoware: /map/vector_map; reliable, transient local, depth 1): each one, read in its header's frame (docs/lanelet2.md) and checked as at start-up, replaces the current map and restarts all windows; empty = no subscription
+    vector_map_topic: ""
     # topic of the MarkerArray for RViz
     markers_topic: "vehicle_intentions/markers"
     # topic of the DiagnosticArray

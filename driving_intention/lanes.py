@@ -5,6 +5,18 @@ seen by a driver in it), ``left_neighbour`` / ``right_neighbour`` the lanes acro
 ``successors`` / ``predecessors`` the lanes it continues into / from (a CommonRoad lanelet split,
 a SUMO edge boundary). Moving into a successor is not a lane change.
 
+Relations (`LaneMap.relation`, ``relation_matrix``; what labels, features and the lane assignment read):
+lane b is the *same* lane as a (REL_SAME) when it is a, or a leads into b through successors only, or b
+into a, with at most `ALONG_M` m of other lanes in between -- a road whose lanes are split into lanelets
+of any length is one lane per lane, however short the pieces; two lanes that only meet at a diverge or a
+merge (siblings of one lanelet) are not the same. b is *left* (REL_LEFT) / *right* (REL_RIGHT) of a when
+it is, and is not the same lane, a successor or predecessor of (or the lane itself) the left / right
+neighbour of a, of a successor or of a predecessor of a; or the same, with a chain of lanelets that
+neither merge nor diverge (at most `ALONG_M` m between) in place of the successor or predecessor on both
+sides. So a vehicle driving on through lanelet boundaries stays in its lane and its neighbours do not
+change at a boundary; a lane that ends (no successor) while its neighbour goes on hands its vehicles to
+that neighbour by a lane change. A map of at most `MAX_LANES` lanes (the relations are a dense matrix).
+
 Internally each lane is cut into quadrilaterals between consecutive boundary points; a point query
 finds the quad that contains the point (through a uniform grid index, so large maps stay fast) and
 returns, per point:
@@ -35,6 +47,7 @@ Map defects are repaired or isolated, whatever the source (`LaneMap.__init__`):
 from __future__ import annotations
 
 import hashlib
+import heapq
 import json
 import math
 from dataclasses import dataclass, field
@@ -61,6 +74,8 @@ MAX_GRID_CELLS = 5_000_000   # grid cells the quads may cover (a bigger index is
 CROSSING_TOL_M = 0.05        # bounds that cross each other by less than this are taken as touching
 FOLD_REPAIR_M = 0.5          # a bound folding back by less than this is repaired (its tip removed); deeper: left out
 NEIGHBOUR_MEET_M = 0.5       # a one-sided neighbour link is completed when the two lines lie this close (median)
+ALONG_M = 100.0              # lanes joined by successors through at most this much of other lanes are one lane
+MAX_LANES = 10_000           # lanes a map may hold (the relation matrix is lanes x lanes bytes)
 
 
 class LaneMapError(ValueError):
@@ -335,6 +350,9 @@ class LaneMap:
         map or keeps no lane; see the module docstring for what is repaired and what is left out."""
         if not lanes:
             raise LaneMapError("a lane map needs at least one lane")
+        if len(lanes) > MAX_LANES:
+            raise LaneMapError(f"{len(lanes)} lanes: more than the {MAX_LANES} a lane map may hold here (its lane "
+                               f"relations take lanes x lanes bytes)")
         self.frame_id = str(frame_id)
         self.name = str(name)
         self.tolerance = float(tolerance)
@@ -496,19 +514,46 @@ class LaneMap:
         self.left_index = np.array([-1 if v is None else v for v in left], dtype=np.int64)
         self.right_index = np.array([-1 if v is None else v for v in right], dtype=np.int64)
         rel = np.zeros((n, n), dtype=np.int8)
+        length = np.bincount(self.q_lane, weights=self.q_len, minlength=n)    # centre line of each lane [m]
 
-        def along(a):
-            return {a} | succ[a] | pred[a]
+        def reach(a: int, links: list) -> set:
+            """The lanes reached from a through ``links`` only (successors, or predecessors) with at most
+            ALONG_M of other lanes in between (the nearest way first)."""
+            out: set = set()
+            heap = [(0.0, b) for b in sorted(links[a])]
+            heapq.heapify(heap)
+            while heap:
+                gap, b = heapq.heappop(heap)
+                if b in out:
+                    continue
+                out.add(b)
+                gap_b = gap + float(length[b])
+                if gap_b <= ALONG_M:
+                    for c in links[b]:
+                        if c not in out:
+                            heapq.heappush(heap, (gap_b, c))
+            return out
 
+        # the same lane: a successor chain either way (merges and diverges included)
         for a in range(n):
-            for b in along(a):
+            for b in {a} | reach(a, succ) | reach(a, pred):
                 rel[a, b] = REL_SAME
+        # the sides: through a successor or predecessor (the rule of one-lanelet lanes) or through a chain of
+        # lanelets that neither merge nor diverge (a lane's pieces); a chain through a merge or a diverge would
+        # carry one branch's neighbours over to the other branch
+        near = [{a} | succ[a] | pred[a] for a in range(n)]
+        on_s = [set(b for b in succ[a] if len(succ[a]) == 1 and len(pred[b]) == 1) for a in range(n)]
+        on_p = [set(b for b in pred[a] if len(pred[a]) == 1 and len(succ[b]) == 1) for a in range(n)]
+        chain = [{a} | reach(a, on_s) | reach(a, on_p) for a in range(n)]
         for a in range(n):
             for side, code in ((left, REL_LEFT), (right, REL_RIGHT)):
                 targets = set()
-                for x in along(a):
+                for x in near[a]:
                     if side[x] is not None:
-                        targets |= along(side[x])
+                        targets |= near[side[x]]
+                for x in chain[a]:
+                    if side[x] is not None:
+                        targets |= chain[side[x]]
                 for b in targets:
                     if rel[a, b] == REL_OTHER:
                         rel[a, b] = code

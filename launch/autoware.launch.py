@@ -5,8 +5,10 @@ The Autoware mode (input_type tracked_objects): the tracker's TrackedObjects in,
 Autoware's planning reads its prediction (in place of map_based_prediction), the package's own
 VehicleIntentionArray beside it.
 
-    ros2 launch driving_intention autoware.launch.py lane_map_file:=/path/to/lanelet2_map.osm \
-        lanelet2_origin:=35.68,139.77                                   # Autoware's map frame, its origin
+    ros2 launch driving_intention autoware.launch.py                   # the map from /map/vector_map
+    ros2 launch driving_intention autoware.launch.py lane_map_file:=/path/to/autoware_map_folder   # a start map too
+    ros2 launch driving_intention autoware.launch.py vector_map_topic:="" lane_map_file:=/path/to/lanelet2_map.osm \
+        lanelet2_origin:=35.68,139.77                                   # a file only: never replaced
     ros2 launch driving_intention autoware.launch.py use_lifecycle:=true    # managed node, unconfigured
     ros2 launch driving_intention autoware.launch.py --show-args           # every argument, described
 
@@ -25,9 +27,14 @@ NODE_NAME = "driving_intention_predictor"
 ARGUMENTS = (
     ("params_file", os.path.join(get_package_share_directory("driving_intention"), "config", "predictor.yaml"),
      "parameter file of the predictor (/**: ros__parameters); the arguments below override it"),
-    ("lane_map_file", "", "lane map: Autoware's Lanelet2 map (.osm, with lanelet2_origin) or a YAML/JSON lane "
-                          "map, absolute or relative to the package's config/; empty = the parameter file's "
-                          "lane_map_file (by default the bundled US-101 map lanes/us101_ngsim_12ft.yaml)"),
+    ("vector_map_topic", "/map/vector_map",
+     "topic of Autoware's Lanelet2 map (autoware_map_msgs/LaneletMapBin, latched, from Autoware's map loader): each "
+     "map there replaces the predictor's (docs/lanelet2.md); empty = none (then the map is lane_map_file's only)"),
+    ("lane_map_file", "", "lane map to start with: an Autoware map folder (lanelet2_map.osm + "
+                          "map_projector_info.yaml), a Lanelet2 map (.osm, with lanelet2_origin) or a YAML/JSON lane "
+                          "map, absolute or relative to the package's config/; empty with vector_map_topic set = none "
+                          "(every vehicle is answered STATUS_OFF_MAP until the vector map arrives); empty without = "
+                          "the parameter file's lane_map_file (by default the bundled US-101 map)"),
     ("lanelet2_origin", "", "latitude,longitude of the UTM origin of a Lanelet2 lane_map_file (.osm), e.g. "
                             "35.68,139.77 (the map_projector_info of Autoware's map); empty = the parameter "
                             "file's lanelet2_origin (docs/lanelet2.md)"),
@@ -63,6 +70,9 @@ def _predictor(context):
     for key in ("model_file", "lane_map_file"):
         if arg[key]:
             overrides[key] = arg[key]
+    if arg["vector_map_topic"].strip():
+        overrides["vector_map_topic"] = arg["vector_map_topic"].strip()
+        overrides.setdefault("lane_map_file", "")      # not the parameter file's map: Autoware's comes on the topic
     if arg["lanelet2_origin"].strip():
         overrides["lanelet2_origin"] = [float(v) for v in arg["lanelet2_origin"].split(",")]
     common = dict(package="driving_intention", name=NODE_NAME, namespace="", output="screen", emulate_tty=True,

@@ -255,10 +255,11 @@ def test_bad_input_is_answered_counted_and_logged_once(ros):
         })
         for reason, n in expected.items():
             assert int(vals.get(f"rejected: {reason}", -1)) == n, (reason, vals.get(f"rejected: {reason}"), vals)
-            # logged once per cause, however often it happened
+            # logged once per cause, however often it happened; a refused lane map: each one (maps are rare)
             key = "wrong frame_id" if reason == "wrong frame_id" else reason
             text = "frame_id 'odom' is not the expected 'map'" if reason == "wrong frame_id" else key
-            assert warnings_about(log, text) == 1, (reason, warnings_about(log, text))
+            once = 3 if reason == "bad lane map message" else 1
+            assert warnings_about(log, text) == once, (reason, warnings_about(log, text))
         assert int(vals["off_map"]) >= 2 and warnings_about(log, "not on any lane of the lane map") == 1
         assert "Traceback" not in log and "internal error" not in log and "ERROR" not in log
         c.close()

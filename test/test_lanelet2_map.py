@@ -112,10 +112,11 @@ def road(b: Builder):
     return b
 
 
-# the road's topology: name -> (left, right, successors)
+# the road's topology: name -> (left, right, successors); T1 | T2 share no bound (no neighbours in lanelet2's
+# routing graph), but T2 starts right beside T1 (S1 | S2 go on) for some 14 m: neighbours by the geometry
 TOPOLOGY = {
     "S0": (None, "S1", ["T0"]), "S1": ("S0", "S2", ["T1"]), "S2": ("S1", "V", ["T2"]), "V": ("S2", None, []),
-    "T0": (None, "T1", ["U0"]), "T1": ("T0", None, ["U1"]), "T2": (None, None, ["U1"]),
+    "T0": (None, "T1", ["U0"]), "T1": ("T0", "T2", ["U1"]), "T2": ("T1", None, ["U1"]),
     "U0": (None, "U1", []), "U1": ("U0", None, []),
 }
 

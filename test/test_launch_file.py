@@ -126,7 +126,9 @@ def test_autoware_launch_file_starts_the_autoware_mode(monkeypatch):
     assert overrides["input_type"] == "tracked_objects"
     assert overrides["input_topic"] == "/perception/object_recognition/tracking/objects"
     assert overrides["predicted_objects_topic"] == "/perception/object_recognition/objects"
-    assert "lane_map_file" not in overrides and overrides["use_sim_time"] is False   # the file's (US-101) map
+    # Autoware's map from its map loader's topic, no start map (not the parameter file's US-101 map)
+    assert declared["vector_map_topic"] == "/map/vector_map" and overrides["vector_map_topic"] == "/map/vector_map"
+    assert overrides["lane_map_file"] == "" and overrides["use_sim_time"] is False
     # every override is a parameter the node declares
     from driving_intention.ros.parameters import PARAMETERS
     assert set(overrides) - {"use_sim_time"} <= set(PARAMETERS)
@@ -139,3 +141,8 @@ def test_autoware_launch_file_starts_the_autoware_mode(monkeypatch):
     params_file, overrides = kw["parameters"]
     assert params_file == "/p.yaml" and overrides["lane_map_file"] == "/maps/site.osm"
     assert overrides["lanelet2_origin"] == [35.5, 139.25] and overrides["use_sim_time"] is True
+    assert overrides["vector_map_topic"] == "/map/vector_map"            # the start map, replaced by Autoware's
+    # no vector map topic: the map is the file's (the parameter file's without lane_map_file)
+    actions, _, _ = _autoware_launch(monkeypatch, {"vector_map_topic": ""})
+    ((_, kw),) = actions
+    assert "vector_map_topic" not in kw["parameters"][1] and "lane_map_file" not in kw["parameters"][1]

@@ -6,8 +6,10 @@ The point query (lanes.LaneMap.locate) answers for one point. A vehicle's steps 
 each from its estimated position and the lane of its previous step (``step_s`` earlier):
 
 * **sticky lane**: a step whose position lies in a side neighbour of the previous step's lane, less than the
-  margin past the line between them, stays in the previous lane; its line offsets are taken against that
-  lane (the one crossed goes negative: ``-beyond``; the other is the previous step's lane width plus it).
+  margin past the line between them, stays in the previous lane (in its lanelet beside the position: the
+  lane across the line from the position's, when that is the same lane as the previous step's); its line
+  offsets are taken against that lane (the one crossed goes negative: ``-beyond``; the other is the
+  previous step's lane width plus it).
   A vehicle that really changes lanes moves on past the margin and is assigned the new lane then; one
   whose noisy position wanders over the line and back keeps its lane and the lane-relative features move
   smoothly instead of jumping by a lane width.
@@ -26,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..lanes import REL_LEFT, REL_RIGHT, LaneMap, Location
+from ..lanes import REL_LEFT, REL_RIGHT, REL_SAME, LaneMap, Location
 
 MAX_MARGIN_M = 0.75
 WHITE_FACTOR = 2.0
@@ -80,9 +82,20 @@ def stick(lane_map: LaneMap, lane: np.ndarray, d1: np.ndarray, d2: np.ndarray, p
     beyond_l, beyond_r = d2[a].copy(), d1[b].copy()
     d1[a], d2[a] = -beyond_l, w[to_left] + beyond_l
     d2[b], d1[b] = -beyond_r, w[to_right] + beyond_r
-    lane[a] = prev_lane[a]
-    lane[b] = prev_lane[b]
+    # kept in the previous lane: in its piece beside the point (the lane across the line crossed, when that is
+    # the same lane as the previous step's: a lane split into lanelets keeps its vehicles' lanelet in step)
+    lane[a] = _beside(lane_map, lane_map.right_index, lane[a], prev_lane[a])
+    lane[b] = _beside(lane_map, lane_map.left_index, lane[b], prev_lane[b])
     return lane, d1, d2
+
+
+def _beside(lane_map: LaneMap, side_index: np.ndarray, point_lane: np.ndarray, prev_lane: np.ndarray) -> np.ndarray:
+    """The lane on the ``side_index`` side of ``point_lane`` where it is the same lane as ``prev_lane``, else
+    ``prev_lane``."""
+    across = side_index[point_lane]
+    ok = across >= 0
+    ok[ok] = lane_map.relation_matrix[prev_lane[ok], across[ok]] == REL_SAME
+    return np.where(ok, across, prev_lane)
 
 
 def stick_series(lane_map: LaneMap, k: np.ndarray, lane: np.ndarray, d1: np.ndarray, d2: np.ndarray,

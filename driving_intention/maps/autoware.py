@@ -71,9 +71,10 @@ lanelet map is built from the decoded points, lines and lanelets (without regula
 a note. Empty data, more than `MAX_BIN_BYTES`, or data that is not such an archive: LaneMapError
 before lanelet2 is touched. The decoder reads about 13 MB/s (pure Python).
 
-Both readers give lanes as lanelet2_map.read_lanelet2 does (vehicle lanelets subtype road / highway,
-one-way, neighbours and successors from lanelet2's routing graph with the German vehicle rules), the
-bounds first oriented along the lanelet in the map frame, as lanelet2's parser and Autoware's loader
+Both readers give lanes as lanelet2_map.read_lanelet2 does, through the same function
+(lanelet2_map.lane_map_from_lanelet_map: vehicle lanelets subtype road / highway, one-way, neighbours
+and successors from lanelet2's routing graph with the German vehicle rules, the lanelet beside a side
+the graph leaves without a neighbour), the bounds first oriented along the lanelet in the map frame, as lanelet2's parser and Autoware's loader
 orient them (a way may be drawn against the lanelet it bounds; lanelet2's parser turns it with the
 coordinates it sees, which for a Local map are not the map's).
 """
@@ -413,115 +414,15 @@ def _lanelet2():
     return need()
 
 
-def _signed_side(line: np.ndarray, p: np.ndarray) -> float:
-    """> 0 when the point ``p`` lies left of the polyline ``line`` (at its nearest segment), < 0 right."""
-    a, b = line[:-1], line[1:]
-    ab = b - a
-    with np.errstate(all="ignore"):                    # absurd coordinates: LaneMap refuses them later
-        ll = np.einsum("ij,ij->i", ab, ab)
-        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
-        near = a + t[:, None] * ab
-        d = np.hypot(*(p - near).T)
-        k = int(np.argmin(np.where(np.isnan(d), np.inf, d)))
-        return float(ab[k, 0] * (p[1] - a[k, 1]) - ab[k, 1] * (p[0] - a[k, 0]))
-
-
-def _middle(line: np.ndarray) -> np.ndarray:
-    return line[len(line) // 2] if len(line) > 2 else 0.5 * (line[0] + line[-1])
-
-
-def _align(ll, left: np.ndarray, right: np.ndarray) -> None:
-    """Orient the bounds the way the lanelet goes (the right bound's middle point right of the left
-    bound, the left bound's left of the right one; inverting a bound where not). lanelet2's parser does
-    this when it reads a map, but with the coordinates it had then: for a Local map (lat / lon absent or
-    of another frame) those say nothing, so Autoware's loader aligns again once the local coordinates
-    are in, and so does this reader. A bound drawn against the lanelet is not a defect of the map."""
-    if len(left) >= 2 and len(right) >= 1 and _signed_side(left, _middle(right)) >= 0:
-        ll.leftBound = ll.leftBound.invert()
-        left = left[::-1]
-    if len(right) >= 2 and len(left) >= 1 and _signed_side(right, _middle(left)) <= 0:
-        ll.rightBound = ll.rightBound.invert()
-
-
 def lane_map_from_lanelet_map(lmap, name: str, frame_id: str = "map", errors=None,
                               point_issues: dict | None = None, notes: list | None = None) -> LaneMap:
-    """The vehicle lanes of a lanelet2 ``LaneletMap`` whose points are already in the map frame (the
-    selection, neighbours and successors of lanelet2_map.read_lanelet2). ``errors``: lanelet2's parser
-    messages; ``point_issues``: point id -> why it has no coordinates (NaN; its lanes are left out with
-    the reason); ``notes``: notes about the file."""
-    _lanelet2()
-    from lanelet2 import routing, traffic_rules
-    from lanelet2.core import createSubmapFromLanelets
-
-    from ..lanelet2_map import VEHICLE_SUBTYPES, _parser_notes, _xy, is_vehicle_lanelet
-
-    by_id, other = _parser_notes(errors or [])
-    point_issues = point_issues or {}
-    rules = traffic_rules.create(traffic_rules.Locations.Germany, traffic_rules.Participants.Vehicle)
-    lanelets = list(lmap.laneletLayer)
-    if not lanelets:
-        raise LaneMapError(f"{name}: no lanelets" + (f"; {other[0]}" if other else ""))
-    chosen, dropped = [], [n if isinstance(n, MapNote) else MapNote("", str(n)) for n in (notes or [])]
-    for ll in lanelets:
-        if not is_vehicle_lanelet(ll.attributes) or not rules.canPass(ll):
-            continue
-        if not rules.isOneWay(ll):
-            dropped.append(MapNote(str(ll.id), "left out: a two-way lanelet (one_way=no); a lane of this map has "
-                                               "one driving direction"))
-            continue
-        chosen.append(ll)
-    chosen.sort(key=lambda ll: ll.id)
-    if not chosen:
-        raise LaneMapError(f"{name}: none of its {len(lanelets)} lanelets is a vehicle lane (subtype "
-                           f"{' / '.join(VEHICLE_SUBTYPES)}, or participant:vehicle=yes, one-way)")
-    repairs: dict[str, list[str]] = {}
-    usable = []
-    for ll in chosen:
-        lid = str(ll.id)
-        notes_ll = list(by_id.get(lid, []))
-        missing = []
-        for side, bound in (("left", ll.leftBound), ("right", ll.rightBound)):
-            for k, p in enumerate(bound):
-                if p.id in point_issues:
-                    missing.append(f"point {k} of its {side} bound: {point_issues[p.id]}")
-        left, right = _xy(ll.leftBound), _xy(ll.rightBound)
-        if missing:
-            notes_ll += missing[:3] + ([f"and {len(missing) - 3} more points without coordinates"]
-                                       if len(missing) > 3 else [])
-        elif len(left) >= 2 and len(right) >= 2 and np.all(np.isfinite(left)) and np.all(np.isfinite(right)):
-            _align(ll, left, right)
-            usable.append(ll)
-        repairs[lid] = notes_ll
-    ids = {ll.id for ll in usable}
-    graph = routing.RoutingGraph(createSubmapFromLanelets(usable), rules) if usable else None
-
-    def one(*options):
-        for o in options:
-            if o is not None and not o.inverted() and o.id in ids:
-                return str(o.id)
-        return None
-
-    def many(items):
-        return sorted({str(o.id) for o in items if not o.inverted() and o.id in ids}, key=int)
-
-    lanes = []
-    for ll in chosen:
-        left, right = _xy(ll.leftBound), _xy(ll.rightBound)
-        if ll.id not in ids:
-            lanes.append(Lane(str(ll.id), left, right))      # LaneMap leaves it out, with the reason
-            continue
-        lanes.append(Lane(str(ll.id), left, right,
-                          one(graph.left(ll), graph.adjacentLeft(ll)), one(graph.right(ll), graph.adjacentRight(ll)),
-                          many(graph.following(ll, False)), many(graph.previous(ll))))
-    known = {str(ll.id) for ll in lanelets}
-    for pid, texts in by_id.items():
-        if pid not in known:
-            other += texts
-    dropped += [MapNote("", f"{t} (that primitive is left out)") for t in other]
-    try:
-        return LaneMap(lanes, frame_id=frame_id, name=name, source_repairs=repairs, source_dropped=dropped)
-    except LaneMapError as exc:
-        raise LaneMapError(f"{name}: {exc}") from None
+    """The vehicle lanes of a lanelet2 ``LaneletMap`` whose points are already in the map frame: the
+    reading of lanelet2_map.read_lanelet2 (lanelet2_map.lane_map_from_lanelet_map, shared), the bounds
+    first oriented in the map frame (lanelet2_map.align_bounds). ``errors``: lanelet2's parser messages;
+    ``point_issues``: point id -> why it has no coordinates (NaN; its lanes are left out with the reason);
+    ``notes``: notes about the file."""
+    from ..lanelet2_map import lane_map_from_lanelet_map as read
+    return read(lmap, name, frame_id, errors, point_issues, notes, align=True)
 
 
 # ====================================================================== Autoware map folders

@@ -40,6 +40,15 @@ def require() -> SimpleNamespace:
     return SimpleNamespace(**found)
 
 
+def lanelet_map_bin():
+    """autoware_map_msgs/LaneletMapBin alone (the node's vector_map_topic); RuntimeError (one line) when absent."""
+    try:
+        return getattr(_import(MAP), "LaneletMapBin")
+    except (ImportError, AttributeError) as exc:
+        detail = " ".join(str(exc).split())
+        raise RuntimeError(f"{HINT} ({MAP}: {detail})") from exc
+
+
 def available() -> bool:
     """Whether `require()` would succeed."""
     try:

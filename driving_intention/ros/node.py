@@ -18,6 +18,13 @@ deactivate (no input taken, no output, the windows kept) -- and cleanup. ``Predi
 ros/lifecycle.py's ``LifecyclePredictorNode`` (``predictor_lifecycle``) runs them as managed-node
 transitions. ros/spin.py runs either until SIGINT / SIGTERM.
 
+Lane maps (docs/lanelet2.md, "Where the map comes from"): ``lane_map_file`` at start-up; a map on
+``vector_map_topic`` (Autoware's LaneletMapBin) or ``lane_map_topic`` (std_msgs/String, YAML / JSON) replaces
+it -- only from the topics configured (both empty by default: a file alone is never replaced), each checked
+as at start-up (frame, LaneMap's checks, size), logged with its digest and the publishing node, a refused
+one logged and counted with the old map kept. Without a file the node starts with no map and answers every
+vehicle STATUS_OFF_MAP ("no lane map yet") until one arrives.
+
 Robustness: a bad vehicle or message is answered (STATUS_INVALID_INPUT with a reason), counted in
 the diagnostics ("rejected: <cause>") and logged once per cause, never per message. Parameters are
 checked at start-up (types included); a bad one ends the process with exit code 2 and one line
@@ -51,7 +58,7 @@ from ..lane_maps import load_lane_map
 from ..lanes import LaneMap, LaneMapError
 from ..models import ModelError, load_model
 from ..models.input_ranges import data_names
-from ..online import STATUS_OFF_MAP, Batch, ConfigError, OnlinePredictor
+from ..online import STATUS_INSUFFICIENT_HISTORY, STATUS_OFF_MAP, Batch, ConfigError, OnlinePredictor
 from ..paths import default_model_path, resolve
 from . import affinity, autoware_cdr, autoware_mode, cdr, convert
 from .cdr_answer import encode_answer
@@ -60,6 +67,18 @@ from .parameters import (INPUT_TYPES, PARAMETERS, READ_ONLY, RENAMED, StartupErr
 from .spin import params_file_problem, run  # noqa: F401 (params_file_problem: re-exported)
 
 NODE_NAME = "driving_intention_predictor"
+MAX_MAP_TEXT_BYTES = 64 * 1024 * 1024   # a lane map message (std_msgs/String) larger than this is refused
+MAP_REFUSALS_LOGGED = 20               # refused map messages logged one by one (then only counted)
+NO_MAP_XY = 9.0e7                      # the stand-in lane of a node without a map lies this far out (no vehicle)
+
+
+def _no_map(frame_id: str, waiting_for: str) -> LaneMap:
+    """The stand-in map of a node waiting for its first map: one short lane where no vehicle is (every vehicle
+    is off it: STATUS_OFF_MAP)."""
+    from ..lanes import Lane
+    x, y = NO_MAP_XY, NO_MAP_XY
+    return LaneMap([Lane("none", [[x, y + 3.0], [x + 10.0, y + 3.0]], [[x, y], [x + 10.0, y]])], frame_id=frame_id,
+                   name=f"none yet (waiting for a map on {waiting_for})")
 
 
 class PredictorShell:
@@ -68,6 +87,9 @@ class PredictorShell:
     predictor: OnlinePredictor | None = None
     sub = None
     map_sub = None
+    vector_sub = None              # vector_map_topic: Autoware's LaneletMapBin
+    map_pending = False            # no lane map yet (lane_map_file empty): a stand-in, every vehicle off the map
+    _map_bin = None                # the LaneletMapBin class (vector_map_topic set)
     pub = None
     objects_pub = None
     objects = None                 # Autoware mode: autoware_mode.ObjectShell
@@ -176,19 +198,30 @@ class PredictorShell:
         except ModelError as exc:
             raise StartupError(f"cannot load the model: {exc}") from None
         from .parameters import lanelet2_origin
-        lane_path = resolve(p["lane_map_file"])
-        try:
-            lane_map = load_lane_map(lane_path, origin=lanelet2_origin(p))
-        except LaneMapError as exc:
-            raise StartupError(f"cannot load the lane map: {exc}") from None
-        for note in lane_map.notes():     # map defects repaired or left out: one line per lane
-            self.get_logger().warning(f"lane map {lane_path.name}: {note}")
-        if lane_map.repairs or lane_map.dropped:
-            self.get_logger().warning(f"lane map {lane_path.name}: {len(lane_map.repairs)} lane(s) repaired, "
-                                      f"{len(lane_map.dropped)} left out (vehicles there are off the map)")
-        if p["frame_id"] and lane_map.frame_id != p["frame_id"]:
-            raise StartupError(f"parameter frame_id {p['frame_id']!r} differs from the lane map's frame "
-                               f"{lane_map.frame_id!r} ({lane_path})")
+        map_bin = None
+        if p["vector_map_topic"]:
+            from . import autoware_msgs
+            try:
+                map_bin = autoware_msgs.lanelet_map_bin()
+            except RuntimeError as exc:
+                raise StartupError(f"parameter vector_map_topic = {p['vector_map_topic']!r}: {exc}") from None
+        map_topics = " or ".join(repr(t) for t in (p["vector_map_topic"], p["lane_map_topic"]) if t)
+        if p["lane_map_file"]:
+            lane_path = resolve(p["lane_map_file"])
+            try:
+                lane_map = load_lane_map(lane_path, origin=lanelet2_origin(p))
+            except LaneMapError as exc:
+                raise StartupError(f"cannot load the lane map: {exc}") from None
+            for note in lane_map.notes():     # map defects repaired or left out: one line per lane
+                self.get_logger().warning(f"lane map {lane_path.name}: {note}")
+            if lane_map.repairs or lane_map.dropped:
+                self.get_logger().warning(f"lane map {lane_path.name}: {len(lane_map.repairs)} lane(s) repaired, "
+                                          f"{len(lane_map.dropped)} left out (vehicles there are off the map)")
+            if p["frame_id"] and lane_map.frame_id != p["frame_id"]:
+                raise StartupError(f"parameter frame_id {p['frame_id']!r} differs from the lane map's frame "
+                                   f"{lane_map.frame_id!r} ({lane_path})")
+        else:                             # no file: a stand-in until a map arrives (parameters.check: a topic is set)
+            lane_map = _no_map(p["frame_id"] or "map", map_topics)
         try:
             predictor = OnlinePredictor(model, lane_map, cfg)
         except (ConfigError, TypeError, ValueError) as exc:
@@ -216,6 +249,15 @@ class PredictorShell:
             self.pub = self.diag_pub = self.objects_pub = None
             raise
         self.model, self.lane_map, self.predictor = model, lane_map, predictor
+        self.map_pending = not p["lane_map_file"]
+        self._map_digest = lane_map.digest()
+        self._map_bin = map_bin
+        self._map_refusals = 0
+        self._waiting_reason = (f"no lane map yet (waiting for one on {map_topics}; lane_map_file is empty)"
+                                if self.map_pending else "")
+        if self.map_pending:
+            self.get_logger().info(f"no lane_map_file: starting without a lane map; every vehicle is answered "
+                                   f"STATUS_OFF_MAP until a map arrives on {map_topics}")
         self._aw = aw
         self.objects = autoware_mode.ObjectShell(p["vehicle_labels"]) if aw is not None else None
         self.model_id = model.model_id()
@@ -255,16 +297,21 @@ class PredictorShell:
         else:
             self.sub = self._make("odometry_topic", self.create_subscription, Odometry, self.input_topic,
                                   self._on_odometry, in_qos)
-        if p["lane_map_topic"]:
-            latched = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                                 history=HistoryPolicy.KEEP_LAST, depth=1)
-            try:
+        latched = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                             history=HistoryPolicy.KEEP_LAST, depth=1)
+        try:
+            if p["lane_map_topic"]:
                 self.map_sub = self._make("lane_map_topic", self.create_subscription, String, p["lane_map_topic"],
                                           self._on_lane_map, latched)
-            except StartupError:
-                self.destroy_subscription(self.sub)
-                self.sub = None
-                raise
+            if p["vector_map_topic"]:
+                self.vector_sub = self._make("vector_map_topic", self.create_subscription, self._map_bin,
+                                             p["vector_map_topic"], self._on_vector_map, latched)
+        except StartupError:
+            for s in (self.sub, self.map_sub):
+                if s is not None:
+                    self.destroy_subscription(s)
+            self.sub = self.map_sub = None
+            raise
         self.type_timer = self.create_timer(2.0, self._every_2s)
         self._pin_threads()
         mon = self.predictor.monitor
@@ -280,19 +327,23 @@ class PredictorShell:
             self.get_logger().warning(f"the core's compiled kernels {missing} are not built: their numpy forms run "
                                       "(the same answers, slower; reinstall with a C compiler)")
         # the last start-up line: whoever waits for it finds every earlier one in the log
+        subs = [f"{what} on {sub.topic_name}" for what, sub in (("vector maps", self.vector_sub),
+                                                                 ("lane maps", self.map_sub)) if sub is not None]
+        lane_map = (f"lane map: none yet (waiting for {' or '.join(subs)})" if self.map_pending else
+                    f"lane map {self.lane_map.name!r} ({len(self.lane_map.lanes)} lanes, frame "
+                    f"{self.lane_map.frame_id!r})" + (f", replaced by {' or '.join(subs)}" if subs else ""))
         self.get_logger().info(
-            f"predictor ready: model {self.model_id} ({self.model.kind}, {self.model.feature_set}), lane map "
-            f"{self.lane_map.name!r} ({len(self.lane_map.lanes)} lanes, frame {self.lane_map.frame_id!r}); "
+            f"predictor ready: model {self.model_id} ({self.model.kind}, {self.model.feature_set}), {lane_map}; "
             f"input {p['input_type']} on {self.sub.topic_name} ({p['input_qos']}), output on {self.pub.topic_name}"
             + (f" and {self.objects_pub.topic_name} (PredictedObjects, vehicles: {p['vehicle_labels']})"
                if self.objects_pub is not None else ""))
 
     def _deactivate(self) -> None:
         """No more input taken (subscriptions and timer gone); the predictor and its windows are kept."""
-        for s in (self.sub, self.map_sub):
+        for s in (self.sub, self.map_sub, self.vector_sub):
             if s is not None:
                 self.destroy_subscription(s)
-        self.sub = self.map_sub = None
+        self.sub = self.map_sub = self.vector_sub = None
         if self.type_timer is not None:
             self.destroy_timer(self.type_timer)
             self.type_timer = None
@@ -309,31 +360,109 @@ class PredictorShell:
 
     # ------------------------------------------------------------------ input
     def _on_lane_map(self, msg: String) -> None:
+        """A lane map (YAML / JSON) on lane_map_topic."""
         import json
 
         import yaml
-        try:
+        topic = self.map_sub.topic_name
+
+        def parse():
             text = msg.data
-            d = json.loads(text) if text.lstrip().startswith("{") else yaml.safe_load(text)
-            new = LaneMap.from_dict(d, source=f"lane map on {self.map_sub.topic_name}")
-        except (LaneMapError, yaml.YAMLError, ValueError) as exc:
-            self._count_once("bad lane map message", f"bad lane map message: {exc}")
-            return
-        except Exception as exc:  # noqa: BLE001 - e.g. RecursionError of a deeply nested document
-            self._count_once("bad lane map message", f"bad lane map message: {type(exc).__name__}: {exc}")
-            return
+            if len(text) > MAX_MAP_TEXT_BYTES:
+                raise LaneMapError(f"{len(text) / 2 ** 20:.0f} MiB of text, more than the "
+                                   f"{MAX_MAP_TEXT_BYTES / 2 ** 20:.0f} MiB a lane map message may hold")
+            if not text.strip():
+                raise LaneMapError("an empty message")
+            try:
+                d = json.loads(text) if text.lstrip().startswith("{") else yaml.safe_load(text)
+            except (yaml.YAMLError, ValueError) as exc:
+                raise LaneMapError(f"not YAML / JSON ({' '.join(str(exc).split())[:300]})") from None
+            return LaneMap.from_dict(d, source=f"lane map on {topic}")
+        self._take_map("lane map", topic, parse)
+
+    def _on_vector_map(self, msg) -> None:
+        """Autoware's Lanelet2 map (autoware_map_msgs/LaneletMapBin) on vector_map_topic, in its header's frame."""
+        from ..maps.autoware import read_lanelet_map_bin
+        topic = self.vector_sub.topic_name
+        frame = msg.header.frame_id or "map"
+        label = " ".join(str(msg.name_map).split())[:80]
+        name = f"vector map {label}" if label else "vector map"
+        self._take_map("vector map", topic, lambda: read_lanelet_map_bin(msg.data, name=name, frame_id=frame))
+
+    def _map_senders(self, topic: str) -> str:
+        """Who publishes on ``topic``: the node (namespace / name) or nodes the ROS graph shows there now. (rclpy's
+        message info does not name the sender, and the events executor does not pass it: the graph is asked.)"""
+        try:
+            infos = self.get_publishers_info_by_topic(topic)
+        except Exception:  # noqa: BLE001 - the graph is best effort
+            infos = []
+        names = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos})
+        if not names:
+            return "an unknown publisher (none on the ROS graph now)"
+        return f"node {names[0]}" if len(names) == 1 else f"one of the nodes {', '.join(names)}"
+
+    def _take_map(self, what: str, topic: str, parse) -> None:
+        """A map from a topic: parsed and checked as at start-up (LaneMap's checks, the frame), then it replaces
+        the map in use (every window restarts) or is refused, logged and counted with the old map kept."""
+        try:
+            self._replace_map(what, topic, parse)
+        except Exception as exc:  # noqa: BLE001 - a map message must never end the node
+            key = f"internal error {type(exc).__name__}"
+            if self.predictor is not None:
+                self.predictor.rejections[key] += 1
+            self.get_logger().error(f"{what} on {topic} could not be taken ({type(exc).__name__}: {exc}); the map in "
+                                    f"use is kept:\n{traceback.format_exc()}")
+
+    def _replace_map(self, what: str, topic: str, parse) -> None:
+        t0 = time.perf_counter()
+        who = self._map_senders(topic)
         p = self.params
+        try:
+            new = parse()
+        except (LaneMapError, MemoryError, RecursionError) as exc:
+            self._refuse_map(what, topic, who, "bad lane map message", " ".join(str(exc).split()) or type(exc).__name__)
+            return
+        except Exception as exc:  # noqa: BLE001 - whatever a message holds, the node goes on
+            self._refuse_map(what, topic, who, "bad lane map message", f"{type(exc).__name__}: {exc}")
+            return
         if p["frame_id"] and new.frame_id != p["frame_id"]:
-            self._count_once("lane map in another frame", f"lane map frame {new.frame_id!r} is not {p['frame_id']!r}")
+            self._refuse_map(what, topic, who, "lane map in another frame",
+                             f"its frame {new.frame_id!r} is not frame_id {p['frame_id']!r}")
             return
-        if new.digest() == self.lane_map.digest():
+        digest = new.digest()
+        if not self.map_pending and digest == self._map_digest:
+            self.get_logger().info(f"{what} on {topic} from {who}: the map in use again (digest {digest}), kept")
             return
-        self.lane_map = new
+        old = None if self.map_pending else self.lane_map
+        self.lane_map, self._map_digest, self.map_pending = new, digest, False
         self.predictor.set_lane_map(new)
-        self.get_logger().info(f"lane map replaced by {new.name!r} ({len(new.lanes)} lanes) from "
-                               f"{self.map_sub.topic_name}; all windows restarted")
+        self.get_logger().info(
+            f"lane map replaced by {new.name!r} ({len(new.lanes)} lanes, frame {new.frame_id!r}, digest {digest}) "
+            f"from {topic}, published by {who}; read in {time.perf_counter() - t0:.2f} s; "
+            + ("all windows restarted" if old is not None else "the first lane map: vehicles are predicted from now on")
+            + (f" (it replaces {old.name!r})" if old is not None else ""))
         for note in new.notes():              # defects repaired or lanes left out: one line per lane
-            self.get_logger().warning(f"lane map on {self.map_sub.topic_name}: {note}")
+            self.get_logger().warning(f"lane map on {topic}: {note}")
+
+    def _refuse_map(self, what: str, topic: str, who: str, cause: str, reason: str) -> None:
+        self.predictor.rejections[cause] += 1
+        self._map_refusals += 1
+        kept = ("still no lane map: every vehicle is answered STATUS_OFF_MAP" if self.map_pending else
+                f"the map in use, {self.lane_map.name!r} (digest {self._map_digest}), is kept")
+        if self._map_refusals <= MAP_REFUSALS_LOGGED:
+            more = (f"; further refused maps are counted in the diagnostics, not logged"
+                    if self._map_refusals == MAP_REFUSALS_LOGGED else "")
+            self.get_logger().warning(f"{cause} on {topic} ({what}) from {who}, refused: {reason[:1000]}; "
+                                      f"{kept}{more}")
+
+    def _waiting(self, ans) -> None:
+        """No lane map yet: every vehicle not refused as invalid input is answered STATUS_OFF_MAP, saying why."""
+        if not self.map_pending:
+            return
+        for j, st in enumerate(ans.status.tolist()):
+            if st in (STATUS_OFF_MAP, STATUS_INSUFFICIENT_HISTORY):
+                ans.status[j] = STATUS_OFF_MAP
+                ans.reason[j] = self._waiting_reason
 
     def _on_array(self, msg) -> None:
         """One TrackedVehicleArray: its serialized bytes (the subscription is raw, ros/cdr.py) or a message."""
@@ -426,6 +555,7 @@ class PredictorShell:
         header = Header(stamp=convert.sec_to_stamp(t), frame_id=p["frame_id"] or self._odom_header.frame_id)
         try:
             ans = self.predictor.cycle(t)
+            self._waiting(ans)
             self._log_answer(ans)
             batch = Batch(ans.ids, ans.x, ans.y, ans.heading, np.full(len(ans.ids), np.nan),
                           np.full(len(ans.ids), p["odometry_length"]), np.full(len(ans.ids), p["odometry_width"]))
@@ -446,6 +576,7 @@ class PredictorShell:
             ans = self._refused(stamp, frame, batch, problem)
             if ans is None:
                 ans = self.predictor.update(stamp, batch)
+                self._waiting(ans)
                 self._log_answer(ans)
             header = Header(stamp=in_header.stamp, frame_id=p["frame_id"] or frame)
             if objects is not None:
@@ -483,7 +614,10 @@ class PredictorShell:
         for r, n in ans.notices.items():
             self._log_once(r, f"{n} vehicle(s): {r}", prefix="input problem: ")
         n_off = int(np.count_nonzero(ans.status == STATUS_OFF_MAP))
-        if n_off:
+        if n_off and self.map_pending:
+            self._log_once("no lane map yet", f"{n_off} vehicle(s) answered STATUS_OFF_MAP: {self._waiting_reason}",
+                           prefix="")
+        elif n_off:
             self._log_once("off map", f"{n_off} vehicle(s) not on any lane of the lane map {self.lane_map.name!r} "
                                       "(answered with STATUS_OFF_MAP; counted as off_map in the diagnostics)", prefix="")
 

@@ -26,7 +26,10 @@ OBJECT_LABELS = {"unknown": 0, "car": 1, "truck": 2, "bus": 3, "trailer": 4, "mo
 # name: (default, description)
 PARAMETERS = {
     "model_file": ("", "model file (.npz); empty = the bundled default config/models/default.npz"),
-    "lane_map_file": ("lanes/us101_ngsim_12ft.yaml", "lane map (YAML/JSON), absolute or relative to config/"),
+    "lane_map_file": ("lanes/us101_ngsim_12ft.yaml", "lane map: a YAML/JSON lane map, a Lanelet2 map (.osm, with "
+                      "lanelet2_origin) or an Autoware map folder, absolute or relative to config/; empty = none: the "
+                      "node starts without a map and answers every vehicle STATUS_OFF_MAP until one arrives on "
+                      "vector_map_topic or lane_map_topic (one of them must then be set)"),
     "lanelet2_origin": ([0.0, 0.0], "[latitude, longitude] of the UTM projection origin of a Lanelet2 lane_map_file "
                                     "(.osm); the map frame is that projection's local metric frame "
                                     "(docs/lanelet2.md); [0.0, 0.0] = not set, which an .osm map refuses; YAML/JSON "
@@ -46,8 +49,13 @@ PARAMETERS = {
                        "their most probable classification, as comma-separated ObjectClassification label names "
                        "(unknown, car, truck, bus, trailer, motorcycle, bicycle, pedestrian, animal, hazard, "
                        "over_drivable, under_drivable)"),
-    "lane_map_topic": ("lane_map", "latched std_msgs/String with a lane map (YAML/JSON); a new map replaces the "
-                                   "current one and restarts all windows; empty = no subscription"),
+    "lane_map_topic": ("", "std_msgs/String with a lane map (YAML/JSON; reliable, transient local, depth 1): each "
+                           "one, checked as at start-up, replaces the current map and restarts all windows; empty = no "
+                           "subscription (a lane_map_file alone is never replaced)"),
+    "vector_map_topic": ("", "autoware_map_msgs/LaneletMapBin with Autoware's Lanelet2 map (Autoware: /map/vector_map; "
+                             "reliable, transient local, depth 1): each one, read in its header's frame "
+                             "(docs/lanelet2.md) and checked as at start-up, replaces the current map and restarts all "
+                             "windows; empty = no subscription"),
     "markers_topic": ("vehicle_intentions/markers", "topic of the MarkerArray for RViz"),
     "diagnostics_topic": ("/diagnostics", "topic of the DiagnosticArray"),
     "input_qos": ("sensor_data", "sensor_data (best effort, depth 5) or reliable (reliable, keep last depth)"),
@@ -146,7 +154,7 @@ def _typed(name: str, value, default):
 READ_ONLY = frozenset({
     "model_file", "lane_map_file", "lanelet2_origin", "vehicle_partition", "executor", "cpu_affinity", "input_type", "input_topic", "odometry_topic", "output_topic",
     "predicted_objects_topic", "vehicle_labels",
-    "lane_map_topic", "markers_topic", "diagnostics_topic", "input_qos", "input_qos_depth", "frame_id", "step_s",
+    "lane_map_topic", "vector_map_topic", "markers_topic", "diagnostics_topic", "input_qos", "input_qos_depth", "frame_id", "step_s",
     "window_steps", "smooth_s", "grid_s"})
 LIVE = tuple(k for k in PARAMETERS if k not in READ_ONLY)
 
@@ -187,6 +195,9 @@ def check(p: dict) -> OnlineConfig:
     if not all(math.isfinite(v) for v in lp):
         raise StartupError(f"parameter log_prior must be finite numbers, got {lp!r}")
     lanelet2_origin(p)
+    if not p["lane_map_file"] and not p["vector_map_topic"] and not p["lane_map_topic"]:
+        raise StartupError("parameter lane_map_file is empty and neither vector_map_topic nor lane_map_topic is set: "
+                           "the node would have no lane map")
     for k in ("marker_period_s", "diagnostics_period_s", "odometry_length", "odometry_width",
               "output_rate_hz", "input_latency_s"):
         v = p[k]
