@@ -21,6 +21,11 @@ Each benchmark prints its figures and they all go into one JSON (with the machin
 ``partition``   throughput of 1 predictor and of 2 (vehicle_partition 0/2, 1/2) on one feed of 2,000
                 vehicles: messages per second until every predictor answered the last.
 ``--profile``   where the cycle's time goes (cycle_profile.py): stage timers and cProfile's top functions.
+``autoware_cycle``  the node's cycle in its Autoware mode (TrackedObjects bytes -> PredictedObjects bytes of every
+                object + the VehicleIntentionArray bytes) side by side with ``node_cycle``'s on TrackedVehicleArray
+                of the same traffic, N = 10, 50, 200: p50 / p99 and the ratio (target at 200: within 1.3x).
+``autoware_e2e``  the installed node over DDS in its Autoware mode (200 vehicles at 10 Hz, the latency to the
+                PredictedObjects) in runs alternating with ``e2e``'s on TrackedVehicleArray: p50 / p99, ratio.
 ``startup``     wall time from starting the installed ``predictor`` executable to its "predictor ready"
                 line (target: under 3 s), and from SIGTERM to its exit; the same for
                 ``predictor_lifecycle`` driven through configure and activate over DDS.
@@ -254,6 +259,171 @@ def bench_node_cycle(quick: bool) -> list[dict]:
     return out
 
 
+def predicted_objects_count(raw: bytes) -> int:
+    """The object count of a serialized PredictedObjects (plain CDR): the uint32 after the header's frame_id."""
+    at = 16 + struct.unpack_from("<I", raw, 12)[0]
+    return struct.unpack_from("<I", raw, at + (-at & 3))[0]
+
+
+def check_predicted_objects(raw: bytes, objects_msg, pred_type) -> tuple[int, int]:
+    """(objects, objects with more than one path) of a PredictedObjects's bytes, deserialized by rclpy,
+    after checking it answers every object of the TrackedObjects ``objects_msg``: the header, the same uuids
+    in the same order, at least one path of poses for each; AssertionError otherwise."""
+    from rclpy.serialization import deserialize_message
+    po = deserialize_message(raw, pred_type)
+    if (po.header.stamp.sec, po.header.stamp.nanosec) != (objects_msg.header.stamp.sec,
+                                                          objects_msg.header.stamp.nanosec):
+        raise AssertionError("PredictedObjects: another header stamp than its TrackedObjects")
+    got = [bytes(o.object_id.uuid) for o in po.objects]
+    want = [bytes(o.object_id.uuid) for o in objects_msg.objects]
+    if got != want:
+        raise AssertionError(f"PredictedObjects: {len(got)} objects, not the {len(want)} of the TrackedObjects "
+                             "in their order")
+    paths = [o.kinematics.predicted_paths for o in po.objects]
+    if not all(len(ps) >= 1 and all(len(p.path) >= 1 for p in ps) for ps in paths):
+        raise AssertionError("PredictedObjects: an object without a predicted path")
+    return len(got), sum(len(ps) > 1 for ps in paths)
+
+
+def bench_autoware_cycle(quick: bool, ns: tuple = (10, 50, 200), warm: int = 60, meas: int | None = None,
+                         check_every: int = 25) -> dict:
+    """The node's cycle in its Autoware mode (input_type tracked_objects; cycle_profile.run_autoware_cycle:
+    TrackedObjects bytes read and taken apart, the update with paths, the PredictedObjects bytes of every
+    object and the VehicleIntentionArray bytes) side by side with today's cycle (`node_cycle`'s default:
+    TrackedVehicleArray bytes decoded, the update with paths, the answer bytes) on the same synthetic
+    traffic -- the same frames as both message types, serialized once up front -- with two predictors of
+    the same model, lane map and settings; message by message, the two in alternating order. Outside the
+    timing: the object count of every PredictedObjects, and every ``check_every``-th (and the last)
+    deserialized by rclpy and checked object by object (`check_predicted_objects`); the two predictors'
+    statuses and intentions compared (the same traffic must give the same answers)."""
+    from rclpy.serialization import serialize_message
+
+    from .cycle_profile import run_autoware_cycle, synthetic_objects
+    from .lanes import LaneMap
+    from .models import load_model
+    from .online import OnlineConfig, OnlinePredictor, limit_blas_threads
+    from .paths import config_file, default_model_path
+    from .ros import autoware_mode
+    from .ros.autoware_msgs import require
+    from .ros.cdr import decode_tracked_array
+    from .ros.cdr_answer import encode_answer
+    from .ros.parameters import PARAMETERS
+
+    aw = require()
+    blas = limit_blas_threads(1)             # as the node does
+    lm = LaneMap.load(config_file("lanes/us101_ngsim_12ft.yaml"))
+    model = load_model(default_model_path())
+    meas = meas if meas is not None else (150 if quick else 600)
+    labels = PARAMETERS["vehicle_labels"][0]
+    rows = []
+    for n in ns:
+        count = warm + meas
+        tva = [serialize_message(m) for m in synthetic_messages(n, count)]
+        objects_msgs = synthetic_objects(n, count, aw=aw)
+        tro = [serialize_message(m) for m in objects_msgs]
+        ours = OnlinePredictor(model, lm, OnlineConfig(paths=True))
+        awp = OnlinePredictor(model, lm, OnlineConfig(paths=True))
+        shell = autoware_mode.ObjectShell(labels)         # as the node makes it (its default vehicle_labels)
+        t_aw, t_ours = [], []
+        st_aw = {"read_take": [], "update": [], "predicted_objects": [], "answer": []}
+        st_ours = {"decode": [], "update": [], "answer": []}
+        objects_in = objects_out = checked = multi = predictions = same = compared = 0
+        out_bytes = []
+        for k in range(count):
+            order = ("aw", "ours") if k % 2 == 0 else ("ours", "aw")
+            for which in order:
+                if which == "aw":
+                    marks = []
+                    t0 = time.perf_counter()
+                    objects, _answer, ans_aw, _obj = run_autoware_cycle(awp, shell, aw.TrackedObjects, tro[k], "bench",
+                                                                       marks)
+                    t1 = time.perf_counter()
+                    if k >= warm:
+                        t_aw.append((t1 - t0) * 1e3)
+                        for name, a, b in zip(st_aw, (t0, *marks), (*marks, t1)):
+                            st_aw[name].append((b - a) * 1e3)
+                else:
+                    t0 = time.perf_counter()
+                    dec = decode_tracked_array(tva[k])
+                    if dec is None:
+                        raise RuntimeError("bench messages must take the node's fast path")
+                    ta = time.perf_counter()
+                    ans_ours = ours.update(dec.stamp, dec.batch)
+                    tb = time.perf_counter()
+                    encode_answer(ans_ours, dec.sec, dec.nanosec, "map", "bench")
+                    t1 = time.perf_counter()
+                    if k >= warm:
+                        t_ours.append((t1 - t0) * 1e3)
+                        for name, a, b in zip(st_ours, (t0, ta, tb), (ta, tb, t1)):
+                            st_ours[name].append((b - a) * 1e3)
+            if k < warm:
+                continue
+            # outside the timing: every object answered, the two cycles' answers the same
+            objects_in += len(objects_msgs[k].objects)
+            objects_out += predicted_objects_count(objects)
+            out_bytes.append(len(objects))
+            if (k - warm) % check_every == 0 or k == count - 1:
+                got, m = check_predicted_objects(objects, objects_msgs[k], aw.PredictedObjects)
+                checked += 1
+                multi += m
+            predictions += int((ans_aw.status == 0).sum())
+            compared += len(ans_aw.status)
+            if len(ans_aw.status) == len(ans_ours.status):
+                same += int(((ans_aw.status == ans_ours.status) & (ans_aw.intention == ans_ours.intention)).sum())
+        if objects_out != objects_in:
+            raise AssertionError(f"autoware_cycle n={n}: {objects_out} objects answered of {objects_in}")
+        row = {"n": n, "cycles": len(t_aw),
+               "autoware_p50_ms": round(percentile(t_aw, 50), 3), "autoware_p99_ms": round(percentile(t_aw, 99), 3),
+               "tracked_vehicles_p50_ms": round(percentile(t_ours, 50), 3),
+               "tracked_vehicles_p99_ms": round(percentile(t_ours, 99), 3)}
+        row["ratio_p50"] = round(row["autoware_p50_ms"] / row["tracked_vehicles_p50_ms"], 3)
+        row["ratio_p99"] = round(row["autoware_p99_ms"] / row["tracked_vehicles_p99_ms"], 3)
+        row["autoware_stages_p50_ms"] = {k: round(percentile(v, 50), 3) for k, v in st_aw.items()}
+        row["tracked_vehicles_stages_p50_ms"] = {k: round(percentile(v, 50), 3) for k, v in st_ours.items()}
+        # the update is the same work in both (the same traffic, the same answers): with one p50 of it, from both
+        # predictors' updates pooled, the ratio of what the modes add around it, less the update's own noise
+        upd = percentile(st_aw["update"] + st_ours["update"], 50)
+        rest_aw = sum(v for k, v in row["autoware_stages_p50_ms"].items() if k != "update")
+        rest_ours = sum(v for k, v in row["tracked_vehicles_stages_p50_ms"].items() if k != "update")
+        row["update_p50_ms_pooled"] = round(upd, 3)
+        row["autoware_adds_p50_ms"] = round(rest_aw - rest_ours, 3)
+        row["ratio_p50_same_update"] = round((upd + rest_aw) / (upd + rest_ours), 3)
+        row.update({"objects_in": objects_in, "objects_answered": objects_out,
+                    "every_object_answered": objects_out == objects_in, "messages_checked_by_rclpy": checked,
+                    "checked_objects_with_lane_paths": multi, "vehicle_predictions": predictions,
+                    "answers_same_as_tracked_vehicles": round(same / compared, 4) if compared else None,
+                    "input_bytes": {"tracked_objects": len(tro[-1]), "tracked_vehicle_array": len(tva[-1])},
+                    "predicted_objects_bytes_p50": int(np.median(out_bytes)) if out_bytes else 0})
+        rows.append(row)
+        sa, so = row["autoware_stages_p50_ms"], row["tracked_vehicles_stages_p50_ms"]
+        print(f"autoware_cycle n={n:<4} TrackedObjects -> PredictedObjects + intentions p50 {row['autoware_p50_ms']:.2f} ms "
+              f"p99 {row['autoware_p99_ms']:.2f} ms; TrackedVehicleArray -> intentions p50 "
+              f"{row['tracked_vehicles_p50_ms']:.2f} ms p99 {row['tracked_vehicles_p99_ms']:.2f} ms; autoware / ours "
+              f"p50 {row['ratio_p50']:.2f}x p99 {row['ratio_p99']:.2f}x ({len(t_aw)} cycles each; stages p50: read + take "
+              f"{sa['read_take']:.2f} vs decode {so['decode']:.2f}, update {sa['update']:.2f} vs {so['update']:.2f}, "
+              f"PredictedObjects {sa['predicted_objects']:.2f}, answer {sa['answer']:.2f} vs {so['answer']:.2f}: the mode "
+              f"adds {row['autoware_adds_p50_ms']:.2f} ms, ratio with one update p50 {row['ratio_p50_same_update']:.2f}x); "
+              f"{objects_out}/{objects_in} objects answered, {checked} messages checked by rclpy, answers the same "
+              f"{row['answers_same_as_tracked_vehicles']}", flush=True)
+    if blas is not None:
+        blas.restore_original_limits()
+    out = {"rows": rows, "target_ratio": 1.3,
+           "measured": "in one process, message by message in alternating order: TrackedObjects bytes -> "
+                       "read_tracked_objects + ObjectShell.take -> update with paths -> object_paths + "
+                       "encode_predicted_objects + encode_answer, against TrackedVehicleArray bytes -> "
+                       "decode_tracked_array -> update with paths -> encode_answer"}
+    big = [r for r in rows if r["n"] == 200]
+    if big:
+        out["ratio_p50_at_200"] = big[0]["ratio_p50"]
+        out["ratio_p99_at_200"] = big[0]["ratio_p99"]
+        out["ratio_p50_same_update_at_200"] = big[0]["ratio_p50_same_update"]
+        out["within_target_p50"] = big[0]["ratio_p50"] <= 1.3
+        print(f"autoware_cycle at 200 vehicles: autoware / ours p50 {out['ratio_p50_at_200']:.2f}x, p99 "
+              f"{out['ratio_p99_at_200']:.2f}x, with one update p50 {out['ratio_p50_same_update_at_200']:.2f}x "
+              "(target: within 1.3x)", flush=True)
+    return out
+
+
 def bench_paced(quick: bool, n: int = 200, rate_hz: float = 10.0) -> dict:
     """The node's cycle (decode, update with paths, answer bytes) at the feed's pace -- one message every
     1 / rate_hz of wall time, idle in between, as the node runs it -- against the same cycle back to back
@@ -289,15 +459,19 @@ def bench_paced(quick: bool, n: int = 200, rate_hz: float = 10.0) -> dict:
     return out
 
 
-def e2e_client(cli, in_topic: str, out_topic: str, msgs: list, rate_hz: float, lat: list, on_sent=None) -> int:
+def e2e_client(cli, in_topic: str, out_topic: str, msgs: list, rate_hz: float, lat: list, on_sent=None,
+               in_type=None, out_type=None) -> int:
     """The end-to-end client on node ``cli``: serialized messages (sec, nanosec, bytes) published raw at
     ``rate_hz`` on ``in_topic``; each answer on ``out_topic`` taken as bytes (raw subscription) and its
     latency from the publish of the message with the same header stamp appended to ``lat`` [ms];
-    ``on_sent(k)`` after the k-th publish. Returns the number of messages sent (answers waited for up to 5 s
-    after the last)."""
+    ``on_sent(k)`` after the k-th publish. ``in_type`` / ``out_type``: the message classes (default
+    TrackedVehicleArray / VehicleIntentionArray; any whose header comes first). Returns the number of
+    messages sent (answers waited for up to 5 s after the last)."""
     import rclpy
     from driving_intention_msgs.msg import TrackedVehicleArray, VehicleIntentionArray
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    in_type = in_type or TrackedVehicleArray
+    out_type = out_type or VehicleIntentionArray
 
     rel = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
     sent: dict = {}
@@ -309,8 +483,8 @@ def e2e_client(cli, in_topic: str, out_topic: str, msgs: list, rate_hz: float, l
         if t is not None:
             lat.append((time.perf_counter() - t) * 1e3)
 
-    sub = cli.create_subscription(VehicleIntentionArray, out_topic, on_answer, rel, raw=True)
-    pub = cli.create_publisher(TrackedVehicleArray, in_topic, rel)
+    sub = cli.create_subscription(out_type, out_topic, on_answer, rel, raw=True)
+    pub = cli.create_publisher(in_type, in_topic, rel)
     deadline = time.time() + 30
     while (pub.get_subscription_count() == 0 or cli.count_publishers(out_topic) == 0) and time.time() < deadline:
         rclpy.spin_once(cli, timeout_sec=0.05)
@@ -344,11 +518,30 @@ def pinned_core() -> int | None:
     return max(os.sched_getaffinity(0))
 
 
+def e2e_messages(n: int, count: int, input_type: str = "tracked_vehicles") -> list:
+    """The end-to-end feed: (sec, nanosec, bytes) of ``count`` messages of synthetic traffic with ``n``
+    vehicles (seed 3), TrackedVehicleArray or (``input_type`` tracked_objects) the same frames as Autoware
+    TrackedObjects. Serialized up front: the publisher hands the bytes to DDS as a C++ tracker would, so the
+    latency is the node's (and DDS's), not the 1.5 ms rclpy spends serializing 200 vehicles in Python."""
+    from rclpy.serialization import serialize_message
+    if input_type == "tracked_objects":
+        from .cycle_profile import synthetic_objects
+        built = synthetic_objects(n, count, seed=3)
+    else:
+        built = synthetic_messages(n, count, seed=3)
+    return [(m.header.stamp.sec, m.header.stamp.nanosec, serialize_message(m)) for m in built]
+
+
 def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = "single_threaded",
-              pin: int | None = None) -> tuple[dict, dict]:
+              pin: int | None = None, input_type: str = "tracked_vehicles", duration: float | None = None,
+              msgs: list | None = None, lat_out: list | None = None, tag: str = "") -> tuple[dict, dict]:
     """End to end over DDS. ``pin``: the node runs with ``cpu_affinity`` = that core (its prediction thread
     there, its middleware threads on the other cores) and this client process is kept off that core, as a
-    deployment that gives the predictor a core of its own."""
+    deployment that gives the predictor a core of its own. ``input_type`` tracked_objects: the node in its
+    Autoware mode, fed TrackedObjects, the latency to the receipt of its PredictedObjects (which it
+    publishes before the VehicleIntentionArray); RuntimeError unless its ready line says so. ``duration``
+    (default 20 s quick, 600 s), ``msgs`` (`e2e_messages`, built when None), ``lat_out`` (a list: gets
+    every latency), ``tag`` (in the topics' namespace) serve repeated runs."""
     from . import ros_env
     from .ros import affinity
     domain = ros_env.apply()
@@ -357,25 +550,38 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
 
     from .ros.launcher import Predictor
 
-    duration = 20.0 if quick else 600.0
+    autoware = input_type == "tracked_objects"
+    duration = duration if duration is not None else (20.0 if quick else 600.0)
     count = int(duration * rate_hz)
-    ns = f"/bench{os.getpid()}_{executor}"
+    ns = f"/bench{os.getpid()}_{executor}{tag}"
     params = {"input_topic": f"{ns}/in", "output_topic": f"{ns}/out", "markers_topic": f"{ns}/markers",
               "diagnostics_topic": f"{ns}/diag", "input_qos": "reliable", "input_qos_depth": 100,
               "lane_map_topic": "", "executor": executor}
+    in_type = out_type = None
+    out_topic = params["output_topic"]
+    if autoware:
+        from .ros.autoware_msgs import require
+        aw = require()
+        in_type, out_type = aw.TrackedObjects, aw.PredictedObjects
+        params.update(input_type="tracked_objects", predicted_objects_topic=f"{ns}/objects")
+        out_topic = params["predicted_objects_topic"]
     label = executor + (f" executor, prediction thread pinned to core {pin}" if pin is not None else " executor")
+    if autoware:
+        label += ", Autoware mode (TrackedObjects -> PredictedObjects)"
     if pin is not None:
         params["cpu_affinity"] = str(pin)
-    print(f"e2e ({label}): building {count} messages of {n} vehicles ...", flush=True)
-    from rclpy.serialization import serialize_message
-    # serialized up front: the publisher hands the bytes to DDS as a C++ tracker would, so the latency
-    # is the node's (and DDS's), not the 1.5 ms rclpy spends serializing 200 vehicles in Python
-    msgs = [(m.header.stamp.sec, m.header.stamp.nanosec, serialize_message(m)) for m in synthetic_messages(n, count, seed=3)]
+    if msgs is None:
+        print(f"e2e ({label}): building {count} messages of {n} vehicles ...", flush=True)
+        msgs = e2e_messages(n, count, input_type)
+    msgs = msgs[:count]
     rclpy.init()
     lat: list = []
     own_cores = os.sched_getaffinity(0) if pin is not None else None
     with Predictor(params, domain_id=domain) as node:
         node.wait_ready()
+        ready = next((ln for ln in node.log().splitlines() if "predictor ready" in ln), "")
+        if autoware and "PredictedObjects" not in ready:
+            raise RuntimeError(f"the installed predictor did not start in its Autoware mode: {ready or node.log()[-2000:]}")
         if own_cores is not None:                # the client's threads off the node's core (the node started first:
             affinity.move_all(own_cores - {pin})  # a child inherits the affinity)
         rss0 = rss_mb(node.proc.pid)
@@ -398,18 +604,23 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
             if k % int(rate_hz * 30) == 0 and k:
                 print(f"e2e: {k}/{count} sent, {len(lat)} answered, p99 so far {percentile(lat, 99):.2f} ms", flush=True)
 
-        n_sent = e2e_client(cli, params["input_topic"], params["output_topic"], msgs, rate_hz, lat, on_sent)
+        n_sent = e2e_client(cli, params["input_topic"], out_topic, msgs, rate_hz, lat, on_sent, in_type, out_type)
         rss_end = rss_mb(node.proc.pid)
         cli.destroy_node()
     rclpy.try_shutdown()
     if own_cores is not None:
         affinity.move_all(own_cores)
+    if lat_out is not None:
+        lat_out.extend(lat)
     e2e = {"n": n, "rate_hz": rate_hz, "duration_s": duration,
-           "executor": executor, "cpu_affinity": params.get("cpu_affinity", ""),
-           "measured": "publish of the serialized input -> the answer's bytes received by a raw rclpy subscription",
+           "executor": executor, "cpu_affinity": params.get("cpu_affinity", ""), "input_type": input_type,
+           "measured": "publish of the serialized input -> the answer's bytes received by a raw rclpy subscription"
+                       + (" (the PredictedObjects)" if autoware else ""),
            "p50_ms": round(percentile(lat, 50), 3),
            "p99_ms": round(percentile(lat, 99), 3), "max_ms": round(max(lat), 3) if lat else None,
            "sent": n_sent, "answered": len(lat), "lost": n_sent - len(lat)}
+    if autoware:
+        e2e["node_ready_line"] = ready[ready.find("predictor ready"):][:400]
     if node_ms:
         # inside the node (its diagnostics: input callback -> answer published, per diagnostics period): the
         # rest of the end-to-end figure is DDS, the executors and the client (scripts/e2e_floor.py: that floor)
@@ -424,6 +635,53 @@ def bench_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, executor: str = 
     print(f"memory   node RSS {mem['rss_mb_idle']} MB idle, {mem['rss_mb']} MB with {n} vehicles "
           f"({mem['per_vehicle_kb']} kB per vehicle), {mem['rss_mb_end']} MB at the end", flush=True)
     return e2e, mem
+
+
+def bench_autoware_e2e(quick: bool, n: int = 200, rate_hz: float = 10.0, rounds: int | None = None,
+                       duration: float | None = None) -> dict:
+    """The installed node end to end in its Autoware mode (`bench_e2e` with input_type tracked_objects:
+    TrackedObjects published raw at ``rate_hz``, the latency to the receipt of the PredictedObjects) in runs
+    alternating with `bench_e2e` on TrackedVehicleArray of the same traffic (the latency to the
+    VehicleIntentionArray), a new node each run: ``rounds`` rounds (2 quick, 4) of one run each, the order
+    swapped every round, ``duration`` s per run (20 quick, 60). Figures pooled over the runs of a kind, and
+    the ratio autoware / ours of the pooled p50 / p99 and of each round's p50."""
+    rounds = rounds or (2 if quick else 4)
+    duration = duration or (20.0 if quick else 60.0)
+    count = int(duration * rate_hz)
+    kinds = ("tracked_vehicles", "tracked_objects")
+    print(f"autoware_e2e: building {count} messages of {n} vehicles of each kind ...", flush=True)
+    msgs = {k: e2e_messages(n, count, k) for k in kinds}
+    lat = {k: [] for k in kinds}
+    runs = {k: [] for k in kinds}
+    for r in range(rounds):
+        for k in (kinds if r % 2 == 0 else kinds[::-1]):
+            e, _ = bench_e2e(quick, n=n, rate_hz=rate_hz, input_type=k, duration=duration, msgs=msgs[k],
+                             lat_out=lat[k], tag=f"_{k}_{r}")
+            runs[k].append(e)
+    out = {"n": n, "rate_hz": rate_hz, "rounds": rounds, "duration_s_per_run": duration,
+           "measured": "publish of the serialized input -> the answer's bytes received by a raw rclpy subscription "
+                       "(tracked_objects: the PredictedObjects; tracked_vehicles: the VehicleIntentionArray), "
+                       "runs of the two alternating, a new node each run"}
+    for k in kinds:
+        name = "autoware" if k == "tracked_objects" else "tracked_vehicles"
+        out[name] = {"p50_ms": round(percentile(lat[k], 50), 3), "p99_ms": round(percentile(lat[k], 99), 3),
+                     "max_ms": round(max(lat[k]), 3) if lat[k] else None,
+                     "sent": sum(e["sent"] for e in runs[k]), "answered": sum(e["answered"] for e in runs[k]),
+                     "runs": [{key: e.get(key) for key in ("p50_ms", "p99_ms", "sent", "answered", "node_callback_ms_mean",
+                                                           "node_callback_ms_p99")} for e in runs[k]]}
+    out["node_ready_line"] = runs["tracked_objects"][0].get("node_ready_line")
+    a, o = out["autoware"], out["tracked_vehicles"]
+    out["ratio_p50"] = round(a["p50_ms"] / o["p50_ms"], 3)
+    out["ratio_p99"] = round(a["p99_ms"] / o["p99_ms"], 3)
+    out["ratio_p50_per_round"] = [round(x["p50_ms"] / y["p50_ms"], 3) for x, y in zip(a["runs"], o["runs"])]
+    cb = [(x.get("node_callback_ms_mean"), y.get("node_callback_ms_mean")) for x, y in zip(a["runs"], o["runs"])]
+    if all(x and y for x, y in cb):
+        out["node_callback_mean_ratio_per_round"] = [round(x / y, 3) for x, y in cb]
+    print(f"autoware_e2e n={n} at {rate_hz:g} Hz, {rounds} x {duration:g} s each: Autoware mode p50 {a['p50_ms']:.2f} ms "
+          f"p99 {a['p99_ms']:.2f} ms ({a['answered']}/{a['sent']} answered); TrackedVehicleArray p50 {o['p50_ms']:.2f} ms "
+          f"p99 {o['p99_ms']:.2f} ms ({o['answered']}/{o['sent']}); autoware / ours p50 {out['ratio_p50']:.2f}x "
+          f"p99 {out['ratio_p99']:.2f}x (per round p50 {out['ratio_p50_per_round']})", flush=True)
+    return out
 
 
 # ---------------------------------------------------------------------- training and replay
@@ -681,7 +939,8 @@ def partition_update_times(msgs: list, n: int) -> dict:
     return res
 
 
-BENCHES = ("scoring", "node_cycle", "paced", "e2e", "training", "replay", "startup", "partition", "scale")
+BENCHES = ("scoring", "node_cycle", "paced", "e2e", "training", "replay", "startup", "partition", "scale",
+           "autoware_cycle", "autoware_e2e")
 
 
 def cmd_bench(a) -> int:
@@ -726,6 +985,10 @@ def cmd_bench(a) -> int:
             res["partition"] = bench_partition(a.quick)
         if "scale" in only:
             res["scale"] = bench_scale(a.quick)
+        if "autoware_cycle" in only:
+            res["autoware_cycle"] = bench_autoware_cycle(a.quick)
+        if "autoware_e2e" in only:
+            res["autoware_e2e"] = bench_autoware_e2e(a.quick, n=getattr(a, "e2e_vehicles", 200))
     res["seconds"] = round(time.time() - t0, 1)
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(res, indent=1))

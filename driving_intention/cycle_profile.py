@@ -13,6 +13,7 @@ import cProfile
 import gc
 import importlib
 import io
+import math
 import pstats
 import time
 from collections import defaultdict
@@ -53,6 +54,55 @@ def synthetic_messages(n: int, count: int, seed: int = 0):
     tr = SyntheticTraffic(n, seed=seed)
     return [make_tracked_array(f.stamp, "map", f.ids, f.x, f.y, f.heading, f.speed, f.length, f.width)
             for f in tr.frames(count)]
+
+
+def synthetic_objects(n: int, count: int, seed: int = 0, aw=None):
+    """The traffic of ``synthetic_messages(n, count, seed)`` -- the same frames, vehicle by vehicle in the same
+    order -- as ``count`` autoware_perception_msgs/TrackedObjects (``aw``: autoware_msgs.require(), found when
+    None), each vehicle one TrackedObject as an Autoware bag has it (ros/bag.py): uuid = `object_uuid`("synthetic",
+    id), one classification of probability 1 (CAR, TRUCK from TRUCK_LENGTH_M on), the pose (z 0, the yaw's
+    quaternion), the twist in the object's frame (linear.x = speed), orientation_availability AVAILABLE,
+    a BOUNDING_BOX of (length, width, height); covariances zero, as in synthetic_messages."""
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import Quaternion
+
+    from .ros.bag import CAR, HEIGHT_M, TRUCK, TRUCK_LENGTH_M, object_uuid
+    from .ros.convert import sec_to_stamp
+    from .traffic import SyntheticTraffic
+    if aw is None:
+        from .ros import autoware_msgs
+        aw = autoware_msgs.require()
+    uuids: dict = {}
+    out = []
+    for f in SyntheticTraffic(n, seed=seed).frames(count):
+        msg = aw.TrackedObjects()
+        st = sec_to_stamp(f.stamp)
+        msg.header.stamp = Time(sec=st.sec, nanosec=st.nanosec)
+        msg.header.frame_id = "map"
+        objs = []
+        for i, vid in enumerate(f.ids):
+            u = uuids.get(vid)
+            if u is None:
+                u = uuids[vid] = np.frombuffer(object_uuid("synthetic", str(vid)), dtype=np.uint8)
+            length, width, h = float(f.length[i]), float(f.width[i]), float(f.heading[i])
+            label = TRUCK if length >= TRUCK_LENGTH_M else CAR
+            o = aw.TrackedObject()
+            o.object_id.uuid = u
+            o.existence_probability = 1.0
+            o.classification = [aw.ObjectClassification(label=label, probability=1.0)]
+            k = o.kinematics
+            pos = k.pose_with_covariance.pose.position
+            pos.x, pos.y = float(f.x[i]), float(f.y[i])
+            k.pose_with_covariance.pose.orientation = Quaternion(x=0.0, y=0.0, z=math.sin(h / 2.0), w=math.cos(h / 2.0))
+            k.twist_with_covariance.twist.linear.x = float(f.speed[i])
+            k.orientation_availability = 2                        # AVAILABLE
+            o.shape.type = 0                                      # BOUNDING_BOX
+            d = o.shape.dimensions
+            d.x, d.y, d.z = length, width, HEIGHT_M[label]
+            objs.append(o)
+        msg.objects = objs
+        out.append(msg)
+    return out
 
 
 def _decode(raw):
@@ -124,6 +174,33 @@ def run_cycle(op, raw) -> None:
     dec = me._decode(raw)
     ans = op.update(dec.stamp, dec.batch)
     me._encode(ans, dec)
+
+
+def run_autoware_cycle(op, shell, msg_type, raw, model_id: str = "bench", marks: list | None = None):
+    """One cycle of the node's Autoware mode (ros/node.py's `_on_objects`, `_cycle`, `_publish_objects` and
+    `_publish`, without the publishers): the TrackedObjects bytes read (autoware_mode.read_tracked_objects) and
+    taken apart (``shell``: an autoware_mode.ObjectShell, ``msg_type``: TrackedObjects), the problems counted, the
+    update of the vehicles with ``op``'s paths, then every object's PredictedObjects bytes (object_paths,
+    encode_predicted_objects) and the VehicleIntentionArray bytes (encode_answer). Returns (PredictedObjects
+    bytes, answer bytes, the update's answer, the ObjectInput); ``marks`` (a list) gets perf_counter() after
+    the reading, the update and the PredictedObjects."""
+    from .ros import autoware_cdr, autoware_mode
+    from .ros.cdr_answer import encode_answer
+    cfg = op.cfg
+    dec = autoware_mode.read_tracked_objects(raw, msg_type)
+    obj = shell.take(dec, cfg.stale_s)
+    for cause, k in obj.problems.items():
+        op.rejections[cause] += k
+    if marks is not None:
+        marks.append(time.perf_counter())
+    ans = op.update(dec.stamp, obj.batch)
+    if marks is not None:
+        marks.append(time.perf_counter())
+    paths = autoware_mode.object_paths(obj, ans, cfg.path_horizon_s, cfg.path_step_s)
+    objects = autoware_cdr.encode_predicted_objects(dec.sec, dec.nanosec, dec.frame_id, dec, paths)
+    if marks is not None:
+        marks.append(time.perf_counter())
+    return objects, encode_answer(ans, dec.sec, dec.nanosec, dec.frame_id, model_id), ans, obj
 
 
 class _Collections:

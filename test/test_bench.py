@@ -87,3 +87,51 @@ def test_partition_update_times_reports_the_whole_and_both_halves():
     res = partition_update_times(msgs, 40)
     assert all(res[f"update_p50_ms_{k}"] > 0 for k in ("0_of_1", "0_of_2", "1_of_2"))
     assert res["half_over_whole"] > 0
+
+
+def test_autoware_cycle_answers_every_object_side_by_side_with_tracked_vehicles():
+    # the Autoware mode's cycle (TrackedObjects -> PredictedObjects + intentions) next to today's on the same
+    # traffic, in a quick run: its figures, every object of every PredictedObjects answered, the same answers
+    from driving_intention.ros import autoware_msgs
+    if not autoware_msgs.available():
+        pytest.skip("Autoware messages not importable (autoware_perception_msgs): run `make setup`")
+    from driving_intention.bench import bench_autoware_cycle
+    out = bench_autoware_cycle(True, ns=(10,), warm=60, meas=12, check_every=1)
+    assert out["target_ratio"] == 1.3 and "ratio_p50_at_200" not in out       # no 200-vehicle row in this run
+    (row,) = out["rows"]
+    assert row["n"] == 10 and row["cycles"] == 12
+    for k in ("autoware", "tracked_vehicles"):
+        assert 0 < row[f"{k}_p50_ms"] <= row[f"{k}_p99_ms"]
+    assert row["ratio_p50"] > 0 and row["ratio_p99"] > 0 and row["ratio_p50_same_update"] > 0
+    assert set(row["autoware_stages_p50_ms"]) == {"read_take", "update", "predicted_objects", "answer"}
+    assert set(row["tracked_vehicles_stages_p50_ms"]) == {"decode", "update", "answer"}
+    # every PredictedObjects holds every object (all 12 deserialized and checked uuid by uuid)
+    assert row["objects_in"] == row["objects_answered"] == 120 and row["every_object_answered"]
+    assert row["messages_checked_by_rclpy"] == 12
+    assert row["vehicle_predictions"] > 0 and row["checked_objects_with_lane_paths"] > 0
+    assert row["answers_same_as_tracked_vehicles"] == 1.0
+
+
+def test_predicted_objects_check_refuses_a_missing_object():
+    from driving_intention.ros import autoware_msgs
+    if not autoware_msgs.available():
+        pytest.skip("Autoware messages not importable (autoware_perception_msgs): run `make setup`")
+    from rclpy.serialization import serialize_message
+
+    from driving_intention.bench import check_predicted_objects, predicted_objects_count
+    from driving_intention.cycle_profile import synthetic_objects
+    aw = autoware_msgs.require()
+    (msg,) = synthetic_objects(3, 1, aw=aw)
+    po = aw.PredictedObjects(header=msg.header)
+    for o in msg.objects[:2]:                                  # one object left out
+        p = aw.PredictedObject()
+        p.object_id = o.object_id
+        p.kinematics.predicted_paths = [aw.PredictedPath(path=[o.kinematics.pose_with_covariance.pose])]
+        po.objects.append(p)
+    raw = serialize_message(po)
+    assert predicted_objects_count(raw) == 2
+    with pytest.raises(AssertionError):
+        check_predicted_objects(raw, msg, aw.PredictedObjects)
+    po.objects.append(po.objects[0].__class__(object_id=msg.objects[2].object_id,
+                                              kinematics=po.objects[0].kinematics))
+    assert check_predicted_objects(serialize_message(po), msg, aw.PredictedObjects) == (3, 0)
