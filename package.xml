@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>driving_intention</name>
-  <version>0.1.0</version>
+  <version>0.3.0</version>
   <description>
     Lane-change intention prediction (left / right / keep) for the vehicles around an autonomous
     vehicle: per-intention hidden Markov models over 4 s of tracked poses against a lane map.

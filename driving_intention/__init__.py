@@ -3,4 +3,4 @@
 The core (lanes, features, windows, samples, models, evaluation, datasets) is plain Python +
 numpy and never imports rclpy; the ROS 2 shell lives in driving_intention.ros.
 """
-__version__ = "0.1.0"
+__version__ = "0.3.0"
