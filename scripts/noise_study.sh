@@ -53,7 +53,7 @@ if step feeds; then
       f="--feed noise"                                          # exact and every level
       if [[ $set == vehicles ]]; then                           # the CSV set: the levels each recipe is for
         case $r in
-          default) f="--feed exact --feed white0.3 --feed white1.0 --feed drift1.0" ;;
+          default) f="--feed exact --feed white0.3 --feed drift1.0" ;;
           tracker) continue ;;                                  # (its CSV figures: cv)
           v2x)     continue ;;                                  # (its CSV figures: cv)
         esac
