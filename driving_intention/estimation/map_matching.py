@@ -39,9 +39,12 @@ DRIFT_FLOOR_M = 0.3
 def margin(white: np.ndarray, drift: np.ndarray, reported: np.ndarray) -> np.ndarray:
     """The assignment's margin [m] for noise estimates (estimation.noise.Noise's white, drift, reported; NaN:
     none, no margin from it)."""
-    drift = np.where(np.isfinite(reported), np.nan_to_num(np.asarray(drift, dtype=np.float64)), 0.0)
-    m = WHITE_FACTOR * np.nan_to_num(np.asarray(white, dtype=np.float64)) + \
-        DRIFT_FACTOR * np.maximum(drift - DRIFT_FLOOR_M, 0.0)
+    w = np.asarray(white, dtype=np.float64)
+    m = WHITE_FACTOR * np.where(np.isnan(w), 0.0, w)
+    rep = np.isfinite(reported)
+    if rep.any():                          # (most feeds report no covariance: no drift term to add)
+        d = np.asarray(drift, dtype=np.float64)
+        m = m + DRIFT_FACTOR * np.maximum(np.where(rep & ~np.isnan(d), d, 0.0) - DRIFT_FLOOR_M, 0.0)
     return np.minimum(m, MAX_MARGIN_M)
 
 
