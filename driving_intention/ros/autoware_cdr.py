@@ -47,7 +47,7 @@ import numpy as np
 
 from ..online import Batch
 from ..online.validation import covariance_of
-from .cdr import MalformedMessage
+from .cdr import MalformedMessage, read_header
 from .convert import (QUAT_NORM2_MAX, QUAT_NORM2_MIN, REASON_QUATERNION, REASON_QUATERNION_NONFINITE,
                       REASON_TWIST)
 
@@ -63,7 +63,6 @@ _MIN_PATH = 4 + 8 + 4                              # a PredictedPath without pos
 _HEAD = b"\x00\x01\x00\x00"                        # CDR little endian, no options
 # the other valid encapsulation ids (CDR big endian, PL_CDR BE/LE, XCDR2 plain / parameter list / delimited,
 # BE/LE): not read here, left to rclpy
-_OTHER_ENCAPSULATIONS = frozenset((0x00, 0x02, 0x03, 0x06, 0x07, 0x08, 0x09, 0x0A, 0x0B))
 _STAMP = struct.Struct("<iI")
 _U32 = struct.Struct("<I")
 # the float64 words of the kinematics read into columns: position, orientation, twist linear x / y, angular z
@@ -111,23 +110,6 @@ def _scatter(out: np.ndarray, at: np.ndarray, rows: np.ndarray) -> None:
         return
     width = rows.nbytes // len(rows)
     _records(out, width)[at] = rows.view(np.dtype((np.void, width))).reshape(len(at))
-
-
-def _string(buf: bytes, at: int, end: int, what: str) -> tuple[str, int]:
-    """(text, offset after it) of the CDR string at absolute (4-aligned) offset ``at``."""
-    if at + 4 > end:
-        raise MalformedMessage(f"{what}: message truncated at its length ({end} bytes)")
-    (n,) = _U32.unpack_from(buf, at)
-    at += 4
-    if n > end - at:
-        raise MalformedMessage(f"{what}: string of {n} bytes announced, {end - at} left")
-    if n == 0:                                      # fastcdr writes and reads this as ""
-        return "", at
-    raw = buf[at:at + n]
-    if raw[-1] != 0:
-        raise MalformedMessage(f"{what}: string without its terminating NUL")
-    cut = raw.find(b"\x00")                         # rclpy's C strings end at the first NUL
-    return raw[:cut].decode("utf-8", "replace"), at + n
 
 
 @dataclass(eq=False)
@@ -273,16 +255,10 @@ def decode_tracked_objects(buf) -> AutowareDecoded | None:
     if not isinstance(buf, bytes):
         buf = bytes(buf)
     end = len(buf)
-    if end < 4:
-        raise MalformedMessage(f"TrackedObjects: {end} bytes, shorter than the encapsulation header")
-    if buf[0:2] != b"\x00\x01":
-        if buf[0] == 0 and buf[1] in _OTHER_ENCAPSULATIONS:
-            return None
-        raise MalformedMessage(f"TrackedObjects: unknown encapsulation 0x{buf[0:2].hex()}")
-    if end < 12:
-        raise MalformedMessage(f"TrackedObjects: message truncated in its header stamp ({end} bytes)")
-    sec, nanosec = _STAMP.unpack_from(buf, 4)
-    frame_id, o = _string(buf, 12, end, "TrackedObjects header.frame_id")
+    head = read_header(buf, "TrackedObjects")
+    if head is None:
+        return None
+    sec, nanosec, frame_id, o = head
     o = (o + 3) & ~3
     if o + 4 > end:
         raise MalformedMessage(f"TrackedObjects: message truncated at its object count ({end} bytes)")

@@ -71,6 +71,46 @@ class MalformedMessage(ValueError):
     pass
 
 
+# encapsulation ids other than plain little-endian CDR (big endian, XCDR2, parameter lists): left to rclpy
+OTHER_ENCAPSULATIONS = frozenset((0x00, 0x02, 0x03, 0x06, 0x07, 0x08, 0x09, 0x0A, 0x0B))
+
+
+def read_string(buf: bytes, at: int, end: int, message: str, what: str) -> tuple[str, int]:
+    """(text, absolute offset after it) of the CDR string whose length is at absolute (4-aligned) offset ``at``,
+    read as rclpy reads it (up to its first NUL); MalformedMessage naming ``message`` and ``what`` otherwise."""
+    if at + 4 > end:
+        raise MalformedMessage(f"{message}: truncated at the length of {what} ({end} bytes)")
+    (n,) = _U32.unpack_from(buf, at)
+    at += 4
+    if n > end - at:
+        raise MalformedMessage(f"{message}: {what} announces {n} bytes, {end - at} left")
+    if n == 0:                                      # fastcdr writes and reads this as ""
+        return "", at
+    raw = buf[at:at + n]
+    if raw[-1] != 0:
+        raise MalformedMessage(f"{message}: {what} without its terminating NUL")
+    cut = raw.find(b"\x00")                         # rclpy's C strings end at the first NUL
+    return raw[:cut].decode("utf-8", "replace"), at + n
+
+
+def read_header(buf: bytes, message: str) -> tuple[int, int, str, int] | None:
+    """(sec, nanosec, frame_id, absolute offset after it) of a serialized message that starts with a
+    std_msgs/Header; None for an encapsulation left to rclpy (`OTHER_ENCAPSULATIONS`); MalformedMessage
+    naming ``message`` for bytes that cannot be one."""
+    end = len(buf)
+    if end < 4:
+        raise MalformedMessage(f"{message}: {end} bytes, shorter than the encapsulation header")
+    if buf[0:2] != b"\x00\x01":
+        if buf[0] == 0 and buf[1] in OTHER_ENCAPSULATIONS:
+            return None
+        raise MalformedMessage(f"{message}: unknown encapsulation 0x{buf[0:2].hex()}")
+    if end < 12:
+        raise MalformedMessage(f"{message}: truncated in its header stamp ({end} bytes)")
+    sec, nanosec = _STAMP.unpack_from(buf, 4)
+    frame_id, o = read_string(buf, 12, end, message, "header.frame_id")
+    return sec, nanosec, frame_id, o
+
+
 @dataclass
 class Decoded:
     sec: int

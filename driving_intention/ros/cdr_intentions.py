@@ -36,15 +36,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cdr import MalformedMessage
+from .cdr import MalformedMessage, read_header, read_string
 
 __all__ = ("Intentions", "MalformedMessage", "decode_intentions", "decode_or_deserialize")
 
 NS = 1_000_000_000
 _U32 = struct.Struct("<I")
-_STAMP = struct.Struct("<iI")
 # valid encapsulation ids this reader leaves to rclpy (CDR big endian, PL_CDR, XCDR2 variants)
-_OTHER_ENCAPSULATIONS = frozenset((0x00, 0x02, 0x03, 0x06, 0x07, 0x08, 0x09, 0x0A, 0x0B))
 # the fewest bytes an entry takes (empty strings, no path, no padding): for the count check
 _MIN_ENTRY = 4 + 1 + 4 + 1 + 12 + 24 + 8 + 3 + 4 + 4 + 4
 _MIN_PATH = 1 + 4 + 8 + 4
@@ -84,41 +82,17 @@ class Intentions:
         return self.sec * NS + self.nanosec
 
 
-def _string(buf: bytes, o: int, end: int, what: str) -> tuple[str, int]:
-    """(text, absolute offset after it) of the CDR string whose length is at absolute offset ``o``
-    (already 4-aligned)."""
-    if o + 4 > end:
-        raise MalformedMessage(f"VehicleIntentionArray: truncated at the length of {what} ({end} bytes)")
-    (n,) = _U32.unpack_from(buf, o)
-    o += 4
-    if n > end - o:
-        raise MalformedMessage(f"VehicleIntentionArray: {what} announces {n} bytes, {end - o} left")
-    if n == 0:                                    # fastcdr writes and reads this as ""
-        return "", o
-    raw = buf[o:o + n]
-    if raw[-1] != 0:
-        raise MalformedMessage(f"VehicleIntentionArray: {what} without its terminating NUL")
-    cut = raw.find(b"\x00")
-    return raw[:cut].decode("utf-8", "replace"), o + n
-
-
 def decode_intentions(buf) -> Intentions | None:
     """The scoring fields of a serialized VehicleIntentionArray (module docstring); None for an
     encapsulation this reader leaves to rclpy; MalformedMessage for bytes that are no such message."""
     if not isinstance(buf, bytes):
         buf = bytes(buf)
     end = len(buf)
-    if end < 4:
-        raise MalformedMessage(f"VehicleIntentionArray: {end} bytes, shorter than the encapsulation header")
-    if buf[0:2] != b"\x00\x01":
-        if buf[0] == 0 and buf[1] in _OTHER_ENCAPSULATIONS:
-            return None
-        raise MalformedMessage(f"VehicleIntentionArray: unknown encapsulation 0x{buf[0:2].hex()}")
-    if end < 12:
-        raise MalformedMessage(f"VehicleIntentionArray: truncated in its header stamp ({end} bytes)")
-    sec, nanosec = _STAMP.unpack_from(buf, 4)
-    frame_id, o = _string(buf, 12, end, "header.frame_id")
-    model_id, o = _string(buf, (o + 3) & ~3, end, "model_id")
+    head = read_header(buf, "VehicleIntentionArray")
+    if head is None:
+        return None
+    sec, nanosec, frame_id, o = head
+    model_id, o = read_string(buf, (o + 3) & ~3, end, "VehicleIntentionArray", "model_id")
     o = (o + 3) & ~3
     if o + 4 > end:
         raise MalformedMessage(f"VehicleIntentionArray: truncated at its entry count ({end} bytes)")
@@ -135,13 +109,13 @@ def decode_intentions(buf) -> Intentions | None:
     npaths = [0] * n
     nposes = [0] * n
     unpack = _U32.unpack_from
-    string = _string
+    string = read_string
     for i in range(n):
-        ids[i], o = string(buf, (o + 3) & ~3, end, f"entry {i}'s id")
+        ids[i], o = string(buf, (o + 3) & ~3, end, "VehicleIntentionArray", f"entry {i}'s id")
         if o >= end:
             raise MalformedMessage(f"VehicleIntentionArray: entry {i} truncated at its status ({end} bytes)")
         status_at[i] = o
-        reasons[i], o = string(buf, (o + 4) & ~3, end, f"entry {i}'s status_reason")
+        reasons[i], o = string(buf, (o + 4) & ~3, end, "VehicleIntentionArray", f"entry {i}'s status_reason")
         intent_at[i] = o
         p = (o + 4) & ~3                          # after the intention byte, 4-aligned
         q = ((p + 12 - 4 + 7) & ~7) + 4           # the log-likelihoods, 8-aligned relative to offset 4
@@ -150,7 +124,7 @@ def decode_intentions(buf) -> Intentions | None:
                                    f"log-likelihoods or window ({end} bytes)")
         prob_at[i] = p
         ll_at[i] = q
-        lanes[i], o = string(buf, (q + 35 + 3) & ~3, end, f"entry {i}'s lane_id")
+        lanes[i], o = string(buf, (q + 35 + 3) & ~3, end, "VehicleIntentionArray", f"entry {i}'s lane_id")
         o = (o + 3) & ~3
         if o + 8 > end:
             raise MalformedMessage(f"VehicleIntentionArray: entry {i} truncated at its "
