@@ -397,6 +397,12 @@ class _Encoder:
         twist[0] = cov[2]
         return pose, twist
 
+    def pose_twist(self, x, y, h, v):
+        """The Pose (position, yaw h) and the Twist (forward speed v) of one vehicle."""
+        pose = self.Pose(position=self.Point(x=float(x), y=float(y), z=0.0),
+                         orientation=self.Quaternion(x=0.0, y=0.0, z=math.sin(h / 2.0), w=math.cos(h / 2.0)))
+        return pose, self.Twist(linear=self.Vector3(x=float(v), y=0.0, z=0.0), angular=self.zero3)
+
     def array(self, ns: int, frame_id: str, vehicles: list) -> bytes:
         """vehicles: (id, x, y, heading, speed, length, width[, cov]) tuples; cov = (position variance, yaw
         variance, speed variance) for the covariances (`covariances`), absent or None = all zero."""
@@ -404,9 +410,7 @@ class _Encoder:
         for vt in vehicles:
             vid, x, y, h, v, length, width = vt[:7]
             pose_cov, twist_cov = self.covariances(vt[7] if len(vt) > 7 else None)
-            pose = self.Pose(position=self.Point(x=float(x), y=float(y), z=0.0),
-                             orientation=self.Quaternion(x=0.0, y=0.0, z=math.sin(h / 2.0), w=math.cos(h / 2.0)))
-            twist = self.Twist(linear=self.Vector3(x=float(v), y=0.0, z=0.0), angular=self.zero3)
+            pose, twist = self.pose_twist(x, y, h, v)
             out.append(self.Vehicle(id=str(vid), pose=self.PoseCov(pose=pose, covariance=pose_cov), has_twist=True,
                                     twist=self.TwistCov(twist=twist, covariance=twist_cov), length=float(length),
                                     width=float(width), existence_probability=1.0))
@@ -416,9 +420,7 @@ class _Encoder:
     def odometry(self, ns: int, frame_id: str, vid, x, y, h, v, cov=None) -> bytes:
         T = self.ts.types
         pose_cov, twist_cov = self.covariances(cov)
-        pose = self.Pose(position=self.Point(x=float(x), y=float(y), z=0.0),
-                         orientation=self.Quaternion(x=0.0, y=0.0, z=math.sin(h / 2.0), w=math.cos(h / 2.0)))
-        twist = self.Twist(linear=self.Vector3(x=float(v), y=0.0, z=0.0), angular=self.zero3)
+        pose, twist = self.pose_twist(x, y, h, v)
         msg = T[ODOMETRY_TYPE](header=self.header(ns, frame_id), child_frame_id=str(vid),
                                pose=self.PoseCov(pose=pose, covariance=pose_cov),
                                twist=self.TwistCov(twist=twist, covariance=twist_cov))
@@ -439,9 +441,7 @@ class _Encoder:
         for vt in vehicles:
             vid, x, y, h, v, length, width = vt[:7]
             pose_cov, twist_cov = self.covariances(vt[7] if len(vt) > 7 else None)
-            pose = self.Pose(position=self.Point(x=float(x), y=float(y), z=0.0),
-                             orientation=self.Quaternion(x=0.0, y=0.0, z=math.sin(h / 2.0), w=math.cos(h / 2.0)))
-            twist = self.Twist(linear=self.Vector3(x=float(v), y=0.0, z=0.0), angular=self.zero3)
+            pose, twist = self.pose_twist(x, y, h, v)
             label = TRUCK if length >= TRUCK_LENGTH_M else CAR
             kin = T[P + "TrackedObjectKinematics"](
                 pose_with_covariance=self.PoseCov(pose=pose, covariance=pose_cov),
