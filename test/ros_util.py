@@ -1,6 +1,7 @@
 """Test-side ROS helpers: a client node that publishes input and collects the predictor's output."""
 from __future__ import annotations
 
+import subprocess
 import time
 import uuid
 
@@ -126,3 +127,15 @@ def get_parameters(node, target: str, names: list) -> dict:
     from rclpy.parameter import parameter_value_to_python
     res = call(node, GetParameters, f"{target}/get_parameters", GetParameters.Request(names=list(names)))
     return {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
+
+
+def run_to_exit(proc, timeout: float = 30.0):
+    """(exit code or None if it was still running after ``timeout`` s and was stopped, its log) of a
+    launcher.RosProcess started here: for start-ups that must fail."""
+    proc.start()
+    try:
+        rc = proc.proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.stop()
+        rc = None
+    return rc, proc.log()

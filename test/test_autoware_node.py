@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
 import time
 import uuid
 
@@ -16,7 +15,7 @@ import pytest
 from driving_intention import ros_env
 from driving_intention.ros import autoware_msgs
 from driving_intention.ros.launcher import Predictor, RosProcess
-from ros_util import RELIABLE, ngsim_lane_y, topics
+from ros_util import RELIABLE, ngsim_lane_y, run_to_exit, topics
 
 pytestmark = pytest.mark.skipif(
     not autoware_msgs.available(),
@@ -222,14 +221,7 @@ def test_tracked_objects_in_predicted_objects_and_intentions_out(ros, aw):
 
 def _start_up(params: dict, env: dict | None = None, timeout: float = 30.0):
     domain = int(os.environ.get("ROS_DOMAIN_ID", ros_env.pick_domain_id()))
-    p = RosProcess("predictor", params, domain, env=env)
-    p.start()
-    try:
-        rc = p.proc.wait(timeout)
-    except subprocess.TimeoutExpired:
-        p.stop()
-        rc = None
-    return rc, p.log()
+    return run_to_exit(RosProcess("predictor", params, domain, env=env), timeout)
 
 
 @pytest.mark.parametrize("params, msg", [

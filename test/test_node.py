@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import signal
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +9,7 @@ import pytest
 import yaml
 
 from driving_intention.ros.launcher import REPO, Predictor, predictor_executable
-from ros_util import Client, by_id, odometry, probs, topics
+from ros_util import Client, by_id, odometry, probs, run_to_exit, topics
 
 pytestmark = pytest.mark.ros
 BASE = 1_000_000.0    # stamps well away from zero (a zero stamp is rejected)
@@ -161,14 +160,7 @@ def test_odometry_input(ros):
 
 
 def _run_node(params: dict, timeout=30):
-    p = Predictor(params)
-    p.start()
-    try:
-        rc = p.proc.wait(timeout)
-    except subprocess.TimeoutExpired:
-        p.stop()
-        rc = None
-    return rc, p.log()
+    return run_to_exit(Predictor(params), timeout)
 
 
 @pytest.mark.parametrize("params, msg", [
